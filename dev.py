@@ -1,0 +1,86 @@
+#!/usr/bin/env python3
+"""The README's two commands: `python3 dev.py run` (the main job) and `python3 dev.py test`.
+
+Each one makes its own virtual environment in .venv and installs the project into it first, so both
+work on a machine that has nothing but Python. Only the standard library is used here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
+PY = BIN / "python"
+# The CPU wheel of this version lies on this machine's disk; installing it before the project keeps
+# pip from resolving `torch` to a multi-GB CUDA build.
+TORCH = "torch==2.13.0"
+STAMP = VENV / ".slotvla-installed"
+
+
+def sh(*cmd: str | Path, env: dict[str, str] | None = None) -> None:
+    """Run a command, echoing it, and stop with its exit code if it fails."""
+    print("+", " ".join(str(c) for c in cmd), flush=True)
+    result = subprocess.run([str(c) for c in cmd], cwd=ROOT, env=env)
+    if result.returncode != 0:
+        sys.exit(result.returncode)
+
+
+def ensure_venv() -> None:
+    """Create .venv and install torch, then the project with every extra (skipped when up to date)."""
+    if not PY.exists():
+        venv.EnvBuilder(with_pip=True).create(VENV)
+    pyproject = ROOT / "pyproject.toml"
+    if STAMP.exists() and STAMP.read_text() == pyproject.read_text():
+        return
+    sh(PY, "-m", "pip", "install", "-q", "--upgrade", "pip")
+    sh(PY, "-m", "pip", "install", "-q", TORCH)
+    sh(PY, "-m", "pip", "install", "-q", "-e", ".[dev]")
+    STAMP.write_text(pyproject.read_text())
+
+
+def project_env() -> dict[str, str]:
+    """Environment for every project process: offline hub, CPU rendering, a LIBERO config dir."""
+    env = dict(os.environ)
+    env.setdefault("HF_HUB_OFFLINE", "1")
+    env.setdefault("TRANSFORMERS_OFFLINE", "1")
+    env.setdefault("MUJOCO_GL", "egl")
+    env.setdefault("PYOPENGL_PLATFORM", "egl")
+    env.setdefault("LIBERO_CONFIG_PATH", str(ROOT / ".cache" / "libero"))
+    env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"
+    return env
+
+
+def run_main(args: argparse.Namespace) -> None:
+    """The main job on the embedded defaults (see README)."""
+    sh(PY, "-m", "slotvla.main_job", *args.rest, env=project_env())
+
+
+def run_tests(args: argparse.Namespace) -> None:
+    """Lint, then the whole test suite (unit, gRPC, sim and slow tests alike)."""
+    env = project_env()
+    sh(BIN / "ruff", "check", ".", env=env)
+    # pytest exits 5 when it collected nothing: that is a failure here, and sh() passes it on.
+    sh(PY, "-m", "pytest", *args.rest, env=env)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, fn in (("run", run_main), ("test", run_tests)):
+        p = sub.add_parser(name)
+        p.add_argument("rest", nargs=argparse.REMAINDER, help="extra arguments passed through")
+        p.set_defaults(fn=fn)
+    args = parser.parse_args()
+    ensure_venv()
+    args.fn(args)
+
+
+if __name__ == "__main__":
+    main()

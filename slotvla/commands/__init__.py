@@ -1,0 +1,1 @@
+"""Subcommands of `slotvla` that live in the model library (see slotvla.cli)."""

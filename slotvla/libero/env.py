@@ -1,0 +1,118 @@
+"""Creating LIBERO tasks and environments, inside the process that uses them.
+
+Nothing here may run before a fork: call `prepare_libero_process()` and then these functions in the
+worker itself (spawn start method). Imports of LIBERO happen inside the functions for that reason.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from slotvla.libero.protocol import check_suite
+from slotvla.libero.setup import prepare_libero_process
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One LIBERO task: its suite, index within the suite (LIBERO's order), name and instruction."""
+
+    suite: str
+    task_id: int
+    name: str
+    instruction: str
+    bddl_file: str
+    problem_folder: str
+
+    @property
+    def bddl_path(self) -> str:
+        from libero.libero import get_libero_path
+
+        return os.path.join(get_libero_path("bddl_files"), self.problem_folder, self.bddl_file)
+
+
+def _benchmark(suite: str):
+    prepare_libero_process()
+    from libero.libero import benchmark
+
+    return benchmark.get_benchmark_dict()[check_suite(suite)]()
+
+
+def suite_tasks(suite: str) -> list[TaskSpec]:
+    """All tasks of a suite in LIBERO's own order (the order of its initial-state files)."""
+    bench = _benchmark(suite)
+    out = []
+    for i in range(bench.n_tasks):
+        t = bench.get_task(i)
+        out.append(TaskSpec(suite, i, t.name, t.language, t.bddl_file, t.problem_folder))
+    return out
+
+
+def table_order(tasks: list[TaskSpec]) -> list[TaskSpec]:
+    """Tasks sorted alphabetically by name: the paper's "Task 1-10" numbering."""
+    return sorted(tasks, key=lambda t: t.name)
+
+
+def parse_task_list(suite: str, spec: str) -> list[TaskSpec]:
+    """Parse `--tasks`: `all`, or comma-separated 1-based table numbers (`1,2`) or ranges (`1-3`).
+
+    Numbers follow the paper's tables (tasks sorted alphabetically), not LIBERO's internal order.
+    """
+    ordered = table_order(suite_tasks(suite))
+    if spec.strip() == "all":
+        return ordered
+    chosen: list[int] = []
+    for part in spec.split(","):
+        part = part.strip()
+        lo, _, hi = part.partition("-")
+        try:
+            numbers = range(int(lo), int(hi or lo) + 1)
+        except ValueError:
+            raise ValueError(f"--tasks {spec!r}: expected 'all' or numbers like 1,3-5") from None
+        for n in numbers:
+            if not 1 <= n <= len(ordered):
+                raise ValueError(f"--tasks {spec!r}: task {n} is out of range 1-{len(ordered)} for {suite}")
+            chosen.append(n)
+    return [ordered[n - 1] for n in dict.fromkeys(chosen)]
+
+
+def initial_states(task: TaskSpec) -> np.ndarray:
+    """The suite's fixed initial states for a task, shape (n_states, state_dim); trial i uses row i."""
+    bench = _benchmark(task.suite)
+    return np.asarray(bench.get_task_init_states(task.task_id))
+
+
+def make_env(
+    task: TaskSpec,
+    cameras: tuple[str, ...] = ("agentview",),
+    image_size: int = 128,
+    depth: bool = False,
+    segmentation: str | None = None,
+    **kwargs: Any,
+):
+    """An OffScreenRenderEnv that renders only `cameras` at `image_size` (none at all when empty).
+
+    Rendering is most of a step's cost on a CPU, so the caller asks only for what it uses.
+    `segmentation="instance"` adds `{camera}_segmentation_instance`; `depth` adds `{camera}_depth`.
+    """
+    prepare_libero_process()
+    from libero.libero.envs.env_wrapper import ControlEnv
+
+    cams = list(cameras)
+    # ControlEnv rather than OffScreenRenderEnv: the latter forces an offscreen renderer even when
+    # no camera is asked for (the scripted expert needs none).
+    return ControlEnv(
+        bddl_file_name=task.bddl_path,
+        camera_names=cams or ["agentview"],
+        use_camera_obs=bool(cams),
+        has_renderer=False,
+        has_offscreen_renderer=bool(cams) or segmentation is not None,
+        camera_heights=image_size,
+        camera_widths=image_size,
+        camera_depths=depth,
+        camera_segmentations=segmentation,
+        **kwargs,
+    )

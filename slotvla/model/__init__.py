@@ -1,0 +1,1 @@
+"""Model-side: SlotVLA network modules (torch)."""
