@@ -22,7 +22,10 @@ DUMMY_ACTION = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0)
 DEFAULT_TRIALS = 20
 
 ACTION_DIM = 7
-ACTION_MEANING = "delta EEF position xyz, delta EEF axis-angle rotation xyz (OSC_POSE, scaled to [-1, 1]), gripper (-1 open, +1 close)"
+ACTION_MEANING = (
+    "delta EEF position xyz, delta EEF axis-angle rotation xyz (OSC_POSE, each scaled to [-1, 1]), "
+    "gripper (-1 open, +1 close)"
+)
 
 
 def check_suite(suite: str) -> str:
