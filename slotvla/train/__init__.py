@@ -1,0 +1,1 @@
+"""Two-stage SlotVLA training (paper section "Objective Functions"): matcher, losses, trainer, CLI."""
