@@ -1,0 +1,116 @@
+"""The two throughput benchmarks of the evaluator (README, eval): rendering only what the policy needs,
+and a served policy against the simulator-only limit. Rates are steady-state env steps per second.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from slotvla.libero.protocol import DUMMY_ACTION
+
+
+def _env_steps_per_s(make_env_fn, init_state: np.ndarray, steps: int, warmup: int = 10) -> float:
+    env = make_env_fn()
+    try:
+        env.reset()
+        env.set_init_state(init_state)
+        action = np.asarray(DUMMY_ACTION, dtype=np.float64)
+        for _ in range(warmup):
+            env.step(action)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            env.step(action)
+        return steps / (time.perf_counter() - t0)
+    finally:
+        env.close()
+
+
+def camera_bench(suite: str, task_num: int, cameras: tuple[str, ...], image_size: int,
+                 steps: int = 100, repeats: int = 2) -> dict:
+    """One process: env steps/s rendering only `cameras` against LIBERO's default two-camera env.
+
+    The two are measured alternately, `repeats` times each, and the best of each is kept, so that a
+    neighbour's burst of CPU use on this shared machine hurts neither side more than the other.
+    """
+    from slotvla.libero.env import initial_states, make_env, parse_task_list
+    from slotvla.libero.setup import prepare_libero_process
+
+    prepare_libero_process()
+    from libero.libero.envs import OffScreenRenderEnv
+
+    task = parse_task_list(suite, str(task_num))[0]
+    init = initial_states(task)[0]
+    mine, default = [], []
+    for _ in range(repeats):
+        mine.append(_env_steps_per_s(lambda: make_env(task, cameras=cameras, image_size=image_size),
+                                     init, steps))
+        # LIBERO's own default: agentview + robot0_eye_in_hand at 128x128.
+        default.append(_env_steps_per_s(lambda: OffScreenRenderEnv(bddl_file_name=task.bddl_path),
+                                        init, steps))
+    return {
+        "task": task.name, "steps": steps, "repeats": repeats,
+        "policy_cameras": list(cameras), "image_size": image_size,
+        "policy_env_steps_per_s": round(max(mine), 2),
+        "default_cameras": ["agentview", "robot0_eye_in_hand"], "default_image_size": 128,
+        "default_env_steps_per_s": round(max(default), 2),
+        "ratio": round(max(mine) / max(default), 3),
+        "goal": 1.4,
+    }
+
+
+def steady_rate(records: list[dict]) -> float:
+    """Env steps/s while every worker was busy: from the last worker's first start to the first worker's
+    last end, counting each episode's steps in proportion to its overlap with that window (env creation
+    and the ragged tail are left out, the same way for every policy)."""
+    by_worker: dict[int, list[dict]] = {}
+    for r in records:
+        by_worker.setdefault(r["worker"], []).append(r)
+    t0 = max(min(r["started_at"] for r in rs) for rs in by_worker.values())
+    t1 = min(max(r["ended_at"] for r in rs) for rs in by_worker.values())
+    if t1 <= t0:
+        raise ValueError("benchmark too short: no window in which all workers ran; raise --trials")
+    steps = 0.0
+    for r in records:
+        a, b = r["started_at"], r["ended_at"]
+        overlap = max(0.0, min(b, t1) - max(a, t0))
+        if b > a:
+            steps += r["env_steps"] * overlap / (b - a)
+    return steps / (t1 - t0)
+
+
+def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps: int, workers: int,
+                     inflight: int, deadline_s: float = 10.0) -> dict:
+    """Env steps/s of `workers` workers with the served policy at `target`, against the same workers
+    with the zero action in-process rendering the same cameras (the simulator-only limit)."""
+    from slotvla_client import PolicyClient
+
+    from slotvla_eval.config import EvalConfig, PolicyConfig, WorkerConfig
+    from slotvla_eval.results import read_jsonl
+    from slotvla_eval.runner import run_eval
+
+    client = PolicyClient(target, timeout_s=deadline_s)
+    info = client.model_info()
+    client.close()
+    cameras, size = tuple(info.cameras), int(info.image_size)
+    served = PolicyConfig(kind="served", target=target, deadline_s=deadline_s)
+    zero = PolicyConfig(kind="zero", cameras=cameras, image_size=size)
+    out: dict = {"workers": workers, "inflight": inflight, "suite": suite, "tasks": tasks, "trials": trials,
+                 "max_policy_steps": max_steps, "cameras": list(cameras), "image_size": size}
+    for name, policy in (("zero", zero), ("served", served)):
+        with tempfile.TemporaryDirectory(prefix=f"slotvla-bench-{name}-") as d:
+            wcfg = WorkerConfig(policy=policy, inflight=inflight, max_policy_steps=max_steps)
+            cfg = EvalConfig(suite=suite, tasks=tasks, trials=trials, workers=workers, out=d, worker=wcfg,
+                             progress=False)
+            summary = run_eval(cfg, write_plots_files=False)
+            records = read_jsonl(Path(d) / "episodes.jsonl")
+        out[name] = {"env_steps_per_s": round(steady_rate(records), 2),
+                     "errors": summary["overall"]["errors"], "episodes": summary["overall"]["episodes"],
+                     "policy_latency_ms": summary["overall"]["policy_latency_ms"],
+                     "visual_tokens_per_step": summary["overall"]["visual_tokens_per_step"]}
+    out["ratio"] = round(out["served"]["env_steps_per_s"] / out["zero"]["env_steps_per_s"], 3)
+    out["goal"] = 0.8
+    return out

@@ -1,0 +1,121 @@
+"""`slotvla eval-bench`: the evaluator's two speed checks, printed as one JSON object (README, eval)."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+HELP = "benchmark the evaluator: policy-only cameras vs LIBERO's two, served policy vs zero action"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The `slotvla eval-bench` flags."""
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", help="start `slotvla serve` on this checkpoint for the benchmark")
+    src.add_argument("--target", help="HOST:PORT of a server already running on this machine")
+    parser.add_argument("--what", choices=("all", "cameras", "served"), default="all")
+    parser.add_argument("--suite", default="libero_object")
+    parser.add_argument("--tasks", default="1", help="tasks (paper numbers) for the served benchmark")
+    parser.add_argument("--camera-steps", type=int, default=100, help="env steps per camera measurement")
+    parser.add_argument("--trials", type=int, default=8, help="episodes per task in each served run")
+    parser.add_argument("--max-steps", type=int, default=60, help="policy steps per benchmark episode")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--inflight", type=int, default=2)
+    parser.add_argument("--json", nargs="?", const="-", default="-", metavar="FILE",
+                        help="write the JSON object into FILE instead of stdout")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _server(checkpoint: str):
+    """`slotvla serve` in a child process, yielding its HOST:PORT once it answers GetModelInfo."""
+    from slotvla_client import PolicyClient
+
+    port = _free_port()
+    cmd = [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", checkpoint, "--port", str(port),
+           "--metrics-port", str(_free_port())]
+    proc = subprocess.Popen(cmd, stdout=sys.stderr, stderr=sys.stderr)
+    target = f"127.0.0.1:{port}"
+    try:
+        give_up = time.monotonic() + 180
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"`{' '.join(cmd)}` exited with code {proc.returncode}")
+            try:
+                client = PolicyClient(target, timeout_s=2.0)
+                client.model_info()
+                client.close()
+                break
+            except Exception:
+                if time.monotonic() > give_up:
+                    raise RuntimeError(f"server on {target} did not answer within 180 s") from None
+                time.sleep(1.0)
+        yield target
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def _report(result: dict) -> str:
+    lines = []
+    if "cameras" in result:
+        c = result["cameras"]
+        lines.append(f"cameras: {'+'.join(c['policy_cameras'])} {c['image_size']}px "
+                     f"{c['policy_env_steps_per_s']} steps/s vs LIBERO default "
+                     f"{'+'.join(c['default_cameras'])} 128px {c['default_env_steps_per_s']} steps/s: "
+                     f"{c['ratio']}x (goal >= {c['goal']}x)")
+    if "served" in result:
+        s = result["served"]
+        lat = s["served"]["policy_latency_ms"]
+        lines.append(f"served: {s['workers']} workers x {s['inflight']} in flight, served "
+                     f"{s['served']['env_steps_per_s']} steps/s vs zero action "
+                     f"{s['zero']['env_steps_per_s']} steps/s: {s['ratio']}x (goal >= {s['goal']}x); "
+                     f"served latency p50 {lat['p50']} ms p99 {lat['p99']} ms")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the chosen benchmarks; JSON on stdout (or FILE), a readable report on stderr."""
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    from slotvla_client import PolicyClient
+
+    from slotvla_eval.bench import camera_bench, throughput_bench
+
+    result: dict = {"machine": {"cpus": os.cpu_count()}}
+    with contextlib.redirect_stdout(sys.stderr), (
+        _server(args.checkpoint) if args.checkpoint else contextlib.nullcontext(args.target)
+    ) as target:
+        client = PolicyClient(target, timeout_s=10.0)
+        info = client.model_info()
+        client.close()
+        result["model"] = {"variant": str(info.variant), "cameras": list(info.cameras),
+                           "image_size": int(info.image_size)}
+        if args.what in ("all", "cameras"):
+            result["cameras"] = camera_bench(args.suite, int(args.tasks.split(",")[0].split("-")[0]),
+                                             tuple(info.cameras), int(info.image_size), args.camera_steps)
+        if args.what in ("all", "served"):
+            result["served"] = throughput_bench(target, args.suite, args.tasks, args.trials, args.max_steps,
+                                                args.workers, args.inflight)
+    print(_report(result), file=sys.stderr)
+    text = json.dumps(result)
+    if args.json == "-":
+        print(text)
+    else:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+    ok = all(result[k]["ratio"] >= result[k]["goal"] for k in ("cameras", "served") if k in result)
+    return 0 if ok else 1

@@ -1,0 +1,57 @@
+"""Episodes to run: one job per (task, trial), each with its own reproducible seed."""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import asdict, dataclass
+
+from slotvla.libero.env import TaskSpec
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode to run: task, trial (= index of the suite's initial state), seed, attempt number."""
+
+    task: TaskSpec
+    task_num: int  # 1-based number in the paper's table (tasks sorted alphabetically)
+    trial: int
+    seed: int
+    attempt: int = 0  # 0 first try, 1 the one retry after an error
+
+    @property
+    def key(self) -> tuple[str, int]:
+        """What identifies an episode across runs and retries."""
+        return (self.task.name, self.trial)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able form, as sent to workers."""
+        return {"task": asdict(self.task), "task_num": self.task_num, "trial": self.trial,
+                "seed": self.seed, "attempt": self.attempt}
+
+    @classmethod
+    def from_dict(cls, raw: dict) -> Job:
+        """Inverse of `to_dict`."""
+        return cls(TaskSpec(**raw["task"]), raw["task_num"], raw["trial"], raw["seed"], raw["attempt"])
+
+
+def episode_seed(base_seed: int, suite: str, task_name: str, trial: int) -> int:
+    """A seed that depends only on the run's seed and the episode, never on scheduling or workers."""
+    return zlib.crc32(f"{base_seed}:{suite}:{task_name}:{trial}".encode()) & 0x7FFFFFFF
+
+
+def plan_jobs(tasks: list[TaskSpec], task_nums: list[int], trials: int, base_seed: int) -> list[Job]:
+    """All episodes of a run in table order: every trial of task 1, then task 2, ..."""
+    return [
+        Job(task, num, trial, episode_seed(base_seed, task.suite, task.name, trial))
+        for task, num in zip(tasks, task_nums, strict=True)
+        for trial in range(trials)
+    ]
+
+
+def error_record(job: Job, reason: str, worker: int) -> dict:
+    """The record of an episode that ended in error before or without stepping (same keys as any other)."""
+    return {"suite": job.task.suite, "task": job.task.name, "task_num": job.task_num,
+            "task_id": job.task.task_id, "trial": job.trial, "seed": job.seed, "attempt": job.attempt,
+            "success": False, "steps": 0, "env_steps": 0, "wall_s": 0.0,
+            "policy_latency_ms": {"p50": None, "p99": None}, "visual_tokens_per_step": None,
+            "restarted": 0, "error": reason, "latency_steps_ms": [], "worker": worker}
