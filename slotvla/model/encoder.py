@@ -1,0 +1,96 @@
+"""Visual encoder: camera images -> dense tokens V_t of shape (B, N, d) with a 2-D positional encoding."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from slotvla.model.config import ModelConfig
+
+# ImageNet statistics: both the conv stem and the pretrained towers expect normalised inputs.
+_MEAN = (0.485, 0.456, 0.406)
+_STD = (0.229, 0.224, 0.225)
+
+
+def sincos_2d(grid: int, dim: int) -> torch.Tensor:
+    """Fixed 2-D sine-cosine position code, (grid * grid, dim), rows in raster order (y major)."""
+    if dim % 4:
+        raise ValueError(f"2-D sincos position code needs dim divisible by 4, got {dim}")
+    quarter = dim // 4
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(quarter, dtype=torch.float32) / quarter)
+    ys, xs = torch.meshgrid(
+        torch.arange(grid, dtype=torch.float32), torch.arange(grid, dtype=torch.float32), indexing="ij"
+    )
+    y = ys.reshape(-1, 1) * freqs  # (N, dim/4)
+    x = xs.reshape(-1, 1) * freqs
+    return torch.cat([y.sin(), y.cos(), x.sin(), x.cos()], dim=1)
+
+
+class ConvStem(nn.Module):
+    """A small strided CNN: (B, 3, H, W) -> (B, grid * grid, d); the tiny preset's 128 px -> 16 x 16."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        stride_total = cfg.image_size // cfg.encoder.grid
+        n_down = int(math.log2(stride_total))
+        if 2**n_down != stride_total or n_down != len(cfg.encoder.conv_channels):
+            raise ValueError(
+                f"conv encoder: image_size / grid = {stride_total} needs {n_down} stride-2 stages, "
+                f"conv_channels has {len(cfg.encoder.conv_channels)}"
+            )
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c_out in cfg.encoder.conv_channels:
+            layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1), nn.GroupNorm(8, c_out), nn.GELU()]
+            layers += [nn.Conv2d(c_out, c_out, 3, padding=1), nn.GroupNorm(8, c_out), nn.GELU()]
+            c_in = c_out
+        self.body = nn.Sequential(*layers)
+        self.proj = nn.Conv2d(c_in, cfg.d_model, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        feat = self.proj(self.body(x))  # (B, d, grid, grid)
+        return feat.flatten(2).transpose(1, 2)  # (B, N, d)
+
+
+class PrismaticTowers(nn.Module):
+    """OpenVLA's fused vision backbone: DINOv2 and SigLIP patch features concatenated, then projected.
+
+    Built from transformers configs (the paper preset builds it on the meta device to count FLOPs).
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        from transformers import Dinov2Config, Dinov2Model, SiglipVisionConfig, SiglipVisionModel
+
+        self.dino = Dinov2Model(Dinov2Config(**cfg.encoder.dino_config))
+        self.siglip = SiglipVisionModel(SiglipVisionConfig(**cfg.encoder.siglip_config))
+        width = cfg.encoder.dino_config["hidden_size"] + cfg.encoder.siglip_config["hidden_size"]
+        self.proj = nn.Linear(width, cfg.d_model)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        dino = self.dino(pixel_values=x).last_hidden_state[:, 1:]  # drop CLS: (B, N, 1024)
+        sig = self.siglip(pixel_values=x).last_hidden_state  # (B, N, 1152)
+        return self.proj(torch.cat([dino, sig], dim=-1))  # (B, N, d)
+
+
+class VisualEncoder(nn.Module):
+    """(B, n_cameras, 3, H, W) float in [0, 1] -> V_t (B, n_cameras * grid^2, d)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = ConvStem(cfg) if cfg.encoder.kind == "conv" else PrismaticTowers(cfg)
+        self.register_buffer("pos", sincos_2d(cfg.encoder.grid, cfg.d_model), persistent=False)
+        self.camera_embed = nn.Parameter(torch.zeros(len(cfg.cameras), cfg.d_model))
+        self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)
+        self.norm = nn.LayerNorm(cfg.d_model)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        b, n_cam = images.shape[:2]
+        x = (images.flatten(0, 1) - self.mean) / self.std  # (B * n_cam, 3, H, W)
+        tokens = self.backbone(x) + self.pos  # (B * n_cam, N_cam, d)
+        tokens = tokens.view(b, n_cam, -1, self.cfg.d_model) + self.camera_embed[None, :, None]
+        return self.norm(tokens.flatten(1, 2))  # (B, N, d)

@@ -1,0 +1,149 @@
+"""The SlotVLA network, assembled in the order data flows through it (paper sec. 3).
+
+    images -> VisualEncoder -> V_t (B, N, d)
+    V_t, slots_{t-1} -> SlotAttention (GRU, T iters, carryover) -> S~_t (B, K, d) -> SlotHeads (stage 1)
+    S~_t, P -> TaskAwareSlotFilter -> relevance (B, K), Top-k -> S_t (B, N_S, d)
+    V_t, S_t -> RelationEncoder -> R_t (B, N_R, d)                                       (orc only)
+    [S_t; R_t; P; o_t] -> ActionDecoder -> 7 action tokens of 256 bins
+
+Variant `oc` drops R_t; variant `dense` feeds all of V_t and has no slots (the OpenVLA-style baseline).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from slotvla.model.action_decoder import ActionDecoder, NativeDecoder
+from slotvla.model.config import ModelConfig
+from slotvla.model.encoder import VisualEncoder
+from slotvla.model.relation_encoder import RelationEncoder
+from slotvla.model.slot_attention import SlotAttention
+from slotvla.model.slot_filter import TaskAwareSlotFilter, gather_slots
+from slotvla.model.slot_heads import SlotHeads, SlotPredictions
+
+# token types, added to the decoder inputs so that it can tell the segments apart
+_OBJECT, _RELATION, _DENSE, _LANGUAGE, _PROPRIO = range(5)
+
+
+@dataclass
+class Perception:
+    """Everything the encoder side computes for one frame of B episodes."""
+
+    dense: torch.Tensor  # V_t (B, N, d)
+    visual_tokens: torch.Tensor  # what the decoder reads: [S_t; R_t], S_t or V_t, (B, n_visual, d)
+    visual_types: torch.Tensor  # (n_visual,) token type of each visual token
+    slots: torch.Tensor | None = None  # S~_t^(T), final slots (B, K, d): carried to the next step
+    attention: torch.Tensor | None = None  # last slot-attention iteration (B, K, N)
+    heads: SlotPredictions | None = None  # boxes, objectness, masks
+    relevance_logits: torch.Tensor | None = None  # (B, K)
+    kept: torch.Tensor | None = None  # (B, N_S) indices of kept slots, ascending
+
+
+class SlotVLA(nn.Module):
+    """The whole policy network; `SlotVLAPolicy` (slotvla.policy) wraps it for serving."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.d_model
+        self.encoder = VisualEncoder(cfg)
+        self.language = nn.Embedding(cfg.vocab_size, d)
+        self.language_pos = nn.Embedding(cfg.max_language_tokens, d)
+        if cfg.variant != "dense":
+            self.slot_attention = SlotAttention(cfg.num_slots, d, cfg.slot_iters, cfg.slot_mlp_hidden)
+            self.slot_heads = SlotHeads(d, cfg.encoder.grid)
+            self.slot_filter = TaskAwareSlotFilter(d, cfg.n_heads, cfg.kept_slots, enabled=cfg.use_filter)
+        if cfg.variant == "orc":
+            self.relation_encoder = RelationEncoder(d, cfg.n_heads, cfg.num_relation_queries)
+        dd = cfg.decoder.d_model
+        self.visual_proj = nn.Linear(d, dd)
+        self.language_proj = nn.Linear(d, dd)
+        self.proprio_proj = nn.Sequential(nn.Linear(cfg.proprio_dim, dd), nn.GELU(), nn.Linear(dd, dd))
+        self.type_embed = nn.Embedding(5, dd)
+        max_positions = cfg.visual_tokens_per_step + cfg.max_language_tokens + 1 + cfg.action_dim
+        if cfg.decoder.backend == "native":
+            backbone: nn.Module = NativeDecoder(cfg.decoder, max_positions)
+        else:
+            from slotvla.model.hf_decoder import HFDecoder
+
+            backbone = HFDecoder(cfg.decoder)
+        self.decoder = ActionDecoder(backbone, dd, cfg.action_dim, cfg.action_bins)
+
+    # --- stage 1 side ------------------------------------------------------------------------------
+    def encode_language(self, ids: torch.Tensor) -> torch.Tensor:
+        """Instruction token ids (B, M) -> P (B, M, d); computed once per episode."""
+        return self.language(ids) + self.language_pos.weight[: ids.shape[1]]
+
+    def initial_slots(self, noise: torch.Tensor) -> torch.Tensor:
+        """The t = 0 slots from noise (B, K, d) ~ N(0, 1)."""
+        return self.slot_attention.initial_slots(noise)
+
+    def perceive(
+        self,
+        images: torch.Tensor,
+        start_slots: torch.Tensor | None,
+        language: torch.Tensor,
+        language_valid: torch.Tensor,
+    ) -> Perception:
+        """images (B, n_cam, 3, H, W) in [0, 1]; start_slots (B, K, d) (previous final slots, or the
+        t = 0 initialisation); language P (B, M, d) with valid (B, M) -> Perception."""
+        dense = self.encoder(images)  # (B, N, d)
+        if self.cfg.variant == "dense":
+            types = torch.full((dense.shape[1],), _DENSE, device=dense.device)
+            return Perception(dense=dense, visual_tokens=dense, visual_types=types)
+        if start_slots is None:
+            raise ValueError("slot variants need start_slots (B, K, d): carried slots or initial_slots(noise)")
+        slots, attention = self.slot_attention(dense, start_slots)  # (B, K, d), (B, K, N)
+        first_camera = dense[:, : self.cfg.encoder.grid**2]
+        heads = self.slot_heads(slots, first_camera)
+        relevance = self.slot_filter.relevance(slots, language, language_valid)  # (B, K)
+        kept = self.slot_filter.select(relevance)  # (B, N_S)
+        objects = gather_slots(slots, kept)  # S_t (B, N_S, d)
+        tokens, types = [objects], [torch.full((objects.shape[1],), _OBJECT)]
+        if self.cfg.variant == "orc":
+            relations = self.relation_encoder(dense, objects)  # R_t (B, N_R, d)
+            tokens.append(relations)
+            types.append(torch.full((relations.shape[1],), _RELATION))
+        return Perception(
+            dense=dense,
+            visual_tokens=torch.cat(tokens, dim=1),
+            visual_types=torch.cat(types).to(dense.device),
+            slots=slots,
+            attention=attention,
+            heads=heads,
+            relevance_logits=relevance,
+            kept=kept,
+        )
+
+    # --- stage 2 side ------------------------------------------------------------------------------
+    def decoder_prefix(
+        self, perception: Perception, language: torch.Tensor, language_valid: torch.Tensor, proprio: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """[visual; P; o_t] as decoder embeddings (B, L, D) and their validity (B, L) bool."""
+        b = proprio.shape[0]
+        visual = self.visual_proj(perception.visual_tokens) + self.type_embed(perception.visual_types)
+        lang = self.language_proj(language) + self.type_embed.weight[_LANGUAGE]
+        prop = self.proprio_proj(proprio).unsqueeze(1) + self.type_embed.weight[_PROPRIO]  # (B, 1, D)
+        embeds = torch.cat([visual, lang, prop], dim=1)
+        ones = language_valid.new_ones
+        valid = torch.cat([ones(b, visual.shape[1]), language_valid, ones(b, 1)], dim=1)
+        return embeds, valid
+
+    def action_logits(self, prefix: torch.Tensor, valid: torch.Tensor, target_bins: torch.Tensor) -> torch.Tensor:
+        """Teacher-forced logits (B, 7, bins) for the cross-entropy of stage 2."""
+        return self.decoder(prefix, valid, target_bins)
+
+    def generate(self, prefix: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Greedy action bins (B, 7) and their logits (B, 7, bins)."""
+        return self.decoder.generate(prefix, valid)
+
+    # --- parameter groups for the two training stages ----------------------------------------------
+    def stage1_modules(self) -> list[nn.Module]:
+        """Encoder, language embedding, slot attention, heads and filter: trained in stage 1, then frozen."""
+        mods: list[nn.Module] = [self.encoder, self.language, self.language_pos]
+        if self.cfg.variant != "dense":
+            mods += [self.slot_attention, self.slot_heads, self.slot_filter]
+        return mods

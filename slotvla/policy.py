@@ -1,0 +1,229 @@
+"""The policy-level API the server calls: per-episode state in, actions and new state out.
+
+A server keeps one `EpisodeState` per live episode and hands a batch of them, possibly at different
+steps, to `SlotVLAPolicy.step`. States are immutable: `step` returns new ones, so an answer that is
+lost on the wire can be recomputed or replayed without having advanced anything.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from slotvla.actions import ActionCodec
+from slotvla.model.config import ModelConfig
+from slotvla.model.slotvla import Perception, SlotVLA
+from slotvla.model.tokenizer import InstructionTokenizer
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """What a client must know to call the policy; the server's ModelInfo carries all of it."""
+
+    variant: str
+    preset: str
+    cameras: tuple[str, ...]
+    image_size: int
+    proprio_dim: int
+    proprio_meaning: str
+    action_dim: int
+    action_meaning: str
+    object_tokens: int
+    relation_tokens: int
+    dense_tokens: int
+    language_tokens_max: int
+    visual_tokens_per_step: int
+    gmacs_per_step: float
+    gflops_per_step: float
+    params: int
+    checkpoint_digest: str
+
+
+@dataclass(frozen=True)
+class EpisodeState:
+    """Memory of one episode between steps (tensors on the policy's device, never modified)."""
+
+    instruction: str
+    seed: int
+    step: int
+    language: torch.Tensor  # P (M, d), encoded once at the episode's start
+    noise: torch.Tensor | None  # (K, d) N(0, 1) draws for the slot initialisation, from `seed`
+    slots: torch.Tensor | None  # (K, d) final slots of the previous step; None before step 0
+
+    def nbytes(self) -> int:
+        tensors = [t for t in (self.language, self.noise, self.slots) if t is not None]
+        return sum(t.numel() * t.element_size() for t in tensors)
+
+
+@dataclass(frozen=True)
+class Explanation:
+    """Why the policy acted: the slots it saw and which of them it kept."""
+
+    boxes: np.ndarray  # (K, 4) float32 cx, cy, w, h in [0, 1] of the upright image
+    objectness: np.ndarray  # (K,) float32 in [0, 1]
+    relevance: np.ndarray  # (K,) float32 in [0, 1]
+    kept: np.ndarray  # (N_S,) int64 indices of the slots passed to the decoder
+
+
+@dataclass(frozen=True)
+class StepResult:
+    actions: np.ndarray  # (B, action_dim) float32 in env units
+    states: list[EpisodeState]
+    explanations: list[Explanation] | None
+    language_tokens: list[int]
+
+
+@dataclass
+class StepOutput:
+    """Tensor-level result of one batched step (used by the policy and by FLOP accounting)."""
+
+    bins: torch.Tensor  # (B, 7) int64
+    perception: Perception
+
+
+def run_step(
+    model: SlotVLA,
+    images: torch.Tensor,
+    start_slots: torch.Tensor | None,
+    language: torch.Tensor,
+    language_valid: torch.Tensor,
+    proprio: torch.Tensor,
+) -> StepOutput:
+    """One policy step on tensors: images (B, n_cam, 3, H, W) in [0, 1], start slots (B, K, d) or None
+    for dense, language (B, M, d) with valid (B, M), proprio (B, P) -> greedy action bins."""
+    perception = model.perceive(images, start_slots, language, language_valid)
+    prefix, valid = model.decoder_prefix(perception, language, language_valid, proprio)
+    bins, _ = model.generate(prefix, valid)
+    return StepOutput(bins=bins, perception=perception)
+
+
+class SlotVLAPolicy:
+    """A SlotVLA model ready to serve: input checks, per-episode state, batched greedy steps."""
+
+    def __init__(self, model: SlotVLA, device: str | torch.device = "cpu", digest: str = ""):
+        self.model = model.to(device).eval()
+        self.cfg: ModelConfig = model.cfg
+        self.device = torch.device(device)
+        self.tokenizer = InstructionTokenizer(self.cfg.vocab_size, self.cfg.max_language_tokens)
+        self.codec = ActionCodec(self.cfg.action_q01, self.cfg.action_q99, self.cfg.action_bins)
+        from slotvla.accounting import measure_step_flops
+        from slotvla.libero.proprio import PROPRIO_MEANING
+        from slotvla.libero.protocol import ACTION_MEANING
+
+        flops = measure_step_flops(model, self.device)
+        self.spec = PolicySpec(
+            variant=self.cfg.variant,
+            preset=self.cfg.preset,
+            cameras=self.cfg.cameras,
+            image_size=self.cfg.image_size,
+            proprio_dim=self.cfg.proprio_dim,
+            proprio_meaning=PROPRIO_MEANING,
+            action_dim=self.cfg.action_dim,
+            action_meaning=ACTION_MEANING,
+            object_tokens=self.cfg.object_tokens,
+            relation_tokens=self.cfg.relation_tokens,
+            dense_tokens=self.cfg.dense_tokens,
+            language_tokens_max=self.cfg.max_language_tokens,
+            visual_tokens_per_step=self.cfg.visual_tokens_per_step,
+            gmacs_per_step=flops / 2e9,
+            gflops_per_step=flops / 1e9,
+            params=sum(p.numel() for p in model.parameters()),
+            checkpoint_digest=digest,
+        )
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> SlotVLAPolicy:
+        from slotvla.checkpoint import WEIGHTS_FILE, file_digest, load_checkpoint
+
+        model = load_checkpoint(path, device)
+        return cls(model, device, digest=file_digest(Path(path) / WEIGHTS_FILE))
+
+    @classmethod
+    def from_model(cls, model: SlotVLA, device: str | torch.device = "cpu") -> SlotVLAPolicy:
+        return cls(model, device)
+
+    # --- episodes ----------------------------------------------------------------------------------
+    @torch.inference_mode()
+    def new_episode(self, instruction: str, seed: int) -> EpisodeState:
+        """Tokenize and encode the instruction once; draw the slot initialisation noise from `seed`."""
+        if not isinstance(instruction, str) or not instruction.strip():
+            raise ValueError("instruction is empty; expected a task description such as 'put the bowl on the plate'")
+        ids = torch.tensor([self.tokenizer.encode(instruction)], device=self.device)
+        language = self.model.encode_language(ids)[0].clone()  # (M, d)
+        noise = None
+        if self.cfg.variant != "dense":
+            gen = torch.Generator().manual_seed(int(seed) & 0xFFFF_FFFF_FFFF_FFFF)
+            noise = torch.randn(self.cfg.num_slots, self.cfg.d_model, generator=gen).to(self.device)
+        return EpisodeState(instruction=instruction, seed=int(seed), step=0, language=language, noise=noise, slots=None)
+
+    def check_inputs(self, images: np.ndarray, proprio: np.ndarray, batch: int) -> None:
+        """Raise ValueError naming the field when images or proprio do not match the spec."""
+        n_cam, size = len(self.cfg.cameras), self.cfg.image_size
+        want = (batch, n_cam, size, size, 3)
+        if not isinstance(images, np.ndarray) or images.dtype != np.uint8:
+            raise ValueError(
+                f"images must be a uint8 array of shape {want}, got {getattr(images, 'dtype', type(images))}"
+            )
+        if images.shape != want:
+            raise ValueError(
+                f"images have shape {images.shape}, expected {want} "
+                f"(batch, cameras {list(self.cfg.cameras)}, {size}x{size} RGB)"
+            )
+        pwant = (batch, self.cfg.proprio_dim)
+        if not isinstance(proprio, np.ndarray) or proprio.shape != pwant:
+            raise ValueError(f"proprio has shape {getattr(proprio, 'shape', None)}, expected {pwant}")
+        if not np.isfinite(proprio).all():
+            raise ValueError("proprio contains NaN or infinite values; expected finite floats")
+
+    @torch.inference_mode()
+    def step(
+        self, states: list[EpisodeState], images: np.ndarray, proprio: np.ndarray, explain: bool = False
+    ) -> StepResult:
+        """Advance each episode by one step: images (B, n_cam, H, W, 3) uint8 upright, proprio (B, P)."""
+        b = len(states)
+        if b == 0:
+            raise ValueError("step needs at least one episode")
+        self.check_inputs(images, proprio, b)
+        dev = self.device
+        img = torch.from_numpy(images).to(dev).permute(0, 1, 4, 2, 3).float().div_(255.0)  # (B, n_cam, 3, H, W)
+        prop = torch.from_numpy(np.ascontiguousarray(proprio, dtype=np.float32)).to(dev)
+        lengths = [s.language.shape[0] for s in states]
+        width = max(lengths)
+        language = torch.zeros(b, width, self.cfg.d_model, device=dev)
+        valid = torch.zeros(b, width, dtype=torch.bool, device=dev)
+        for i, s in enumerate(states):
+            language[i, : lengths[i]] = s.language
+            valid[i, : lengths[i]] = True
+        start = self._start_slots(states)
+        out = run_step(self.model, img, start, language, valid, prop)
+        actions = self.codec.from_bins(out.bins.cpu()).numpy().astype(np.float32)
+        p = out.perception
+        new_states = [
+            replace(s, step=s.step + 1, slots=None if p.slots is None else p.slots[i].clone())
+            for i, s in enumerate(states)
+        ]
+        explanations = self._explain(p) if explain and p.slots is not None else None
+        return StepResult(actions=actions, states=new_states, explanations=explanations, language_tokens=lengths)
+
+    def _start_slots(self, states: list[EpisodeState]) -> torch.Tensor | None:
+        """(B, K, d): carried slots where the episode has them (and carryover is on), else mu + sigma * noise."""
+        if self.cfg.variant == "dense":
+            return None
+        noise = torch.stack([s.noise for s in states])  # (B, K, d)
+        start = self.model.initial_slots(noise)
+        if self.cfg.carryover:
+            for i, s in enumerate(states):
+                if s.slots is not None:
+                    start[i] = s.slots
+        return start
+
+    @staticmethod
+    def _explain(p: Perception) -> list[Explanation]:
+        boxes = p.heads.boxes.float().cpu().numpy()
+        obj = p.heads.objectness_logits.sigmoid().float().cpu().numpy()
+        rel = p.relevance_logits.sigmoid().float().cpu().numpy()
+        kept = p.kept.cpu().numpy().astype(np.int64)
+        return [Explanation(boxes[i], obj[i], rel[i], kept[i]) for i in range(boxes.shape[0])]
