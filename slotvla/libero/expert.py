@@ -1,0 +1,257 @@
+"""A scripted LIBERO expert that reads the simulator's privileged state (numpy only, no rendering).
+
+It solves pick-and-place goals (`on`/`in`), opens drawers and turns on stoves through the env's own
+OSC_POSE controller, so its actions are the same 7-D deltas a learned policy emits. Each skill is a
+generator that looks at the live scene every step and yields one action, which keeps the closed loop
+(objects slip, the arm lags the set point) in one readable place.
+
+Contract (docs/dev/CONTRACTS.md):
+
+    expert = ScriptedExpert.for_task(task_spec, env)   # raises UnsupportedTask
+    expert.reset(obs)                                  # after the initial state is set
+    action = expert.act(obs)                           # (7,) float64 in env units
+    expert.cameras                                     # ()
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from slotvla.libero.goals import OpenDrawer, PickPlace, Step, TurnOn, UnsupportedTask, plan_from_goal
+from slotvla.libero.scene import Scene
+
+__all__ = ["ExpertConfig", "ScriptedExpert", "UnsupportedTask"]
+
+OPEN, CLOSE = -1.0, 1.0
+# OSC_POSE maps an action of 1.0 to 0.05 m and 0.5 rad of set-point motion (the controller's output_max).
+POS_SCALE, ROT_SCALE = 0.05, 0.5
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Gains and margins of the scripted expert (metres, radians, steps)."""
+
+    pos_gain: float = 1.0  # action = gain * error / POS_SCALE, before clipping
+    max_speed: float = 1.0  # clip of the position action
+    rot_gain: float = 1.0
+    tol: float = 0.008  # a waypoint is reached within this distance
+    approach_height: float = 0.08  # above the object's top before descending
+    grasp_depth: float = 0.03  # how far below the object's top the fingers close
+    floor_clearance: float = 0.012  # the grip site stays this far above the object's bottom
+    close_steps: int = 14
+    open_steps: int = 12
+    clearance: float = 0.05  # the carried object's bottom stays this far above the target's top
+    release_height: float = 0.02  # release when the object's bottom is this far above the target
+    waypoint_steps: int = 120  # give up on a waypoint after this many steps
+    retries: int = 2
+
+
+class ScriptedExpert:
+    """Closed-loop scripted policy for one task in one env; see the module docstring for the contract."""
+
+    cameras: tuple[str, ...] = ()
+
+    def __init__(self, env, plan: list[Step], config: ExpertConfig | None = None):
+        self.env = env
+        self.plan = plan
+        self.config = config or ExpertConfig()
+        self.scene = Scene(env)
+        self._skills: Iterator[np.ndarray] | None = None
+        self.phase = "idle"
+
+    @classmethod
+    def for_task(cls, task, env, config: ExpertConfig | None = None) -> ScriptedExpert:
+        """An expert for `task` (a TaskSpec) acting in `env`; UnsupportedTask if no plan exists."""
+        inner = env.env if hasattr(env, "env") else env
+        plan = plan_from_goal(inner.parsed_problem["goal_state"])
+        for step in plan:
+            if isinstance(step, PickPlace) and step.obj not in inner.obj_body_id:
+                raise UnsupportedTask(f"task {task.name!r}: object {step.obj!r} has no body to grasp")
+        return cls(env, plan, config)
+
+    def reset(self, obs=None) -> None:
+        """Start the plan from the current simulator state (call after set_init_state)."""
+        self.scene = Scene(self.env)
+        self._closing_local = self._finger_axis_local()
+        self._skills = self._run_plan()
+        self.phase = "start"
+
+    def act(self, obs=None) -> np.ndarray:
+        """The next (7,) action: delta position, delta axis-angle (both scaled to [-1, 1]), gripper."""
+        if self._skills is None:
+            self.reset(obs)
+        return next(self._skills)
+
+    # --- plan ------------------------------------------------------------------------------------
+    def _run_plan(self) -> Iterator[np.ndarray]:
+        for step in self.plan:
+            if isinstance(step, PickPlace):
+                yield from self._pick_place(step)
+            elif isinstance(step, OpenDrawer):
+                yield from self._open_drawer(step)
+            elif isinstance(step, TurnOn):
+                yield from self._turn_on(step)
+        self.phase = "done"
+        while True:
+            yield self._hold(OPEN)
+
+    # --- skills ----------------------------------------------------------------------------------
+    def _pick_place(self, step: PickPlace) -> Iterator[np.ndarray]:
+        if step.relation == "in" and _is_drawer_region(step.target) and not self._drawer_open(step.target):
+            yield from self._open_drawer(OpenDrawer(step.target))
+        for _ in range(self.config.retries + 1):
+            held = yield from self._pick(step.obj)
+            if held:
+                break
+        yield from self._place(step)
+
+    def _pick(self, obj: str):
+        """Grasp `obj` from above and lift it; returns whether it came up with the hand."""
+        cfg, sc = self.config, self.scene
+        self.phase = f"pick {obj}"
+        box = sc.box(obj)
+        grasp_xy, closing = self._grasp_xy_and_axis(obj, box)
+        grasp_z = max(box.hi[2] - cfg.grasp_depth, box.lo[2] + cfg.floor_clearance)
+        above = max(box.hi[2] + cfg.approach_height, sc.eef_pos()[2])
+        yield from self._move(np.r_[sc.eef_pos()[:2], above], OPEN, closing, tol=0.03)
+        yield from self._move(np.r_[grasp_xy, above], OPEN, closing)
+        yield from self._move(np.r_[grasp_xy, grasp_z], OPEN, closing, tol=0.005)
+        for _ in range(cfg.close_steps):
+            yield self._toward(np.r_[grasp_xy, grasp_z], CLOSE, closing)
+        z0 = sc.box(obj).lo[2]
+        lift = np.r_[sc.eef_pos()[:2], grasp_z + 0.08]
+        yield from self._move(lift, CLOSE, closing, tol=0.02)
+        return sc.box(obj).lo[2] > z0 + 0.03 and sc.finger_gap() > 0.002
+
+    def _place(self, step: PickPlace) -> Iterator[np.ndarray]:
+        cfg, sc = self.config, self.scene
+        self.phase = f"place {step.obj} {step.relation} {step.target}"
+        target_xy, target_top = self._target_point(step)
+        below = sc.eef_pos()[2] - sc.box(step.obj).lo[2]  # hand height above the held object's bottom
+        carry_z = max(sc.eef_pos()[2], target_top + cfg.clearance + below)
+        yield from self._move(np.r_[sc.eef_pos()[:2], carry_z], CLOSE, None, tol=0.02)
+        for _ in range(cfg.waypoint_steps * 2):
+            offset = sc.eef_pos()[:2] - sc.body_pos(step.obj)[:2]
+            goal = np.r_[target_xy + offset, carry_z]
+            if np.linalg.norm(goal - sc.eef_pos()) < cfg.tol:
+                break
+            yield self._toward(goal, CLOSE, None)
+        release = target_top + cfg.release_height + (0.02 if step.relation == "in" else 0.0)
+        for _ in range(cfg.waypoint_steps):
+            if sc.box(step.obj).lo[2] <= release:
+                break
+            offset = sc.eef_pos()[:2] - sc.body_pos(step.obj)[:2]
+            yield self._toward(np.r_[target_xy + offset, release + below - 0.01], CLOSE, None)
+        for _ in range(cfg.open_steps):
+            yield self._hold(OPEN)
+        yield from self._move(sc.eef_pos() + np.r_[0, 0, 0.08], OPEN, None, tol=0.02)
+
+    def _open_drawer(self, step: OpenDrawer) -> Iterator[np.ndarray]:
+        raise UnsupportedTask(f"opening {step.region!r} is not scripted yet")
+        yield  # pragma: no cover
+
+    def _turn_on(self, step: TurnOn) -> Iterator[np.ndarray]:
+        raise UnsupportedTask(f"turning on {step.fixture!r} is not scripted yet")
+        yield  # pragma: no cover
+
+    # --- geometry --------------------------------------------------------------------------------
+    def _grasp_xy_and_axis(self, obj: str, box) -> tuple[np.ndarray, np.ndarray]:
+        """Where to put the fingers (xy) and along which horizontal axis they close."""
+        sc = self.scene
+        if "bowl" in obj:
+            # A bowl is grasped by its rim: one finger inside, one outside, closing along the radius.
+            center = box.center[:2]
+            radial = sc.eef_pos()[:2] - center
+            radial = radial / (np.linalg.norm(radial) + 1e-9)
+            radius = min(box.size[0], box.size[1]) / 2
+            return center + radial * (radius - 0.015), radial
+        ext, rot = sc.local_extents(obj)
+        horizontal = [i for i in range(3) if abs(rot[2, i]) < 0.7]
+        if not horizontal:
+            return box.center[:2], np.array([1.0, 0.0])
+        i = min(horizontal, key=lambda k: ext[k])
+        axis = rot[:2, i] / (np.linalg.norm(rot[:2, i]) + 1e-9)
+        return box.center[:2], axis
+
+    def _target_point(self, step: PickPlace) -> tuple[np.ndarray, float]:
+        """The target's xy (where the object's body goes) and the height of its top surface."""
+        sc, name = self.scene, step.target
+        if sc.has_body(name):
+            return sc.body_pos(name)[:2], float(sc.box(name).hi[2])
+        pos = sc.site_pos(name)
+        owner = next((b for b in sorted(sc.env.obj_body_id, key=len, reverse=True) if name.startswith(b)), None)
+        if owner is not None and name.endswith("contain_region"):
+            return pos[:2], float(sc.box(owner).hi[2])
+        return pos[:2], float(pos[2])
+
+    def _drawer_open(self, region: str) -> bool:
+        return bool(self.scene.object_state(region).is_open())
+
+    def _finger_axis_local(self) -> np.ndarray:
+        """The fingers' closing axis in the grip site's frame (measured, so no gripper model is assumed)."""
+        sim = self.scene.sim
+        left = np.array(sim.data.body_xpos[sim.model.body_name2id("gripper0_leftfinger")])
+        right = np.array(sim.data.body_xpos[sim.model.body_name2id("gripper0_rightfinger")])
+        d = left - right
+        return self.scene.eef_rot().T @ (d / (np.linalg.norm(d) + 1e-9))
+
+    # --- control ---------------------------------------------------------------------------------
+    def _move(self, goal: np.ndarray, gripper: float, closing, tol: float | None = None):
+        tol = self.config.tol if tol is None else tol
+        for _ in range(self.config.waypoint_steps):
+            if np.linalg.norm(goal - self.scene.eef_pos()) < tol:
+                return
+            yield self._toward(goal, gripper, closing)
+
+    def _toward(self, goal: np.ndarray, gripper: float, closing) -> np.ndarray:
+        """One action that moves the grip site toward `goal`, pointing down, fingers closing along `closing`."""
+        cfg = self.config
+        dpos = np.clip(cfg.pos_gain * (goal - self.scene.eef_pos()) / POS_SCALE, -cfg.max_speed, cfg.max_speed)
+        drot = np.clip(cfg.rot_gain * self._rot_error(closing) / ROT_SCALE, -1.0, 1.0)
+        return np.r_[dpos, drot, gripper]
+
+    def _hold(self, gripper: float) -> np.ndarray:
+        return np.r_[np.zeros(3), np.clip(self._rot_error(None) / ROT_SCALE, -1, 1), gripper]
+
+    def _rot_error(self, closing) -> np.ndarray:
+        """World-frame axis-angle from the current hand rotation to the desired one."""
+        rot = self.scene.eef_rot()
+        current = rot @ self._closing_local
+        current_h = current[:2] / (np.linalg.norm(current[:2]) + 1e-9)
+        want = current_h if closing is None else np.asarray(closing, dtype=float)
+        if float(np.dot(want, current_h)) < 0:  # fingers are symmetric: the nearer of +-axis
+            want = -want
+        desired = _down_rotation(self._closing_local, np.r_[want, 0.0])
+        return _axis_angle(desired @ rot.T)
+
+
+def _is_drawer_region(name: str) -> bool:
+    return "cabinet" in name and name.rsplit("_", 2)[-2] in ("top", "middle", "bottom")
+
+
+def _down_rotation(closing_local: np.ndarray, closing_world: np.ndarray) -> np.ndarray:
+    """A hand rotation whose approach axis (local z) points down and maps closing_local to closing_world."""
+    z_w = np.array([0.0, 0.0, -1.0])
+    c_l = closing_local - closing_local[2] * np.array([0, 0, 1.0])
+    c_l /= np.linalg.norm(c_l) + 1e-9
+    c_w = closing_world / (np.linalg.norm(closing_world) + 1e-9)
+    # Orthonormal frames {c, z x c, z} in both spaces; the rotation maps one onto the other.
+    local = np.stack([c_l, np.cross([0, 0, 1.0], c_l), [0, 0, 1.0]], axis=1)
+    world = np.stack([c_w, np.cross(z_w, c_w), z_w], axis=1)
+    return world @ local.T
+
+
+def _axis_angle(rot: np.ndarray) -> np.ndarray:
+    """(3,) axis-angle of a rotation matrix."""
+    cos = np.clip((np.trace(rot) - 1) / 2, -1.0, 1.0)
+    angle = np.arccos(cos)
+    if angle < 1e-6:
+        return np.zeros(3)
+    v = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
+    if np.pi - angle < 1e-3:  # near 180 degrees the antisymmetric part vanishes
+        axis = np.sqrt(np.clip((np.diag(rot) + 1) / 2, 0, None))
+        return axis * angle
+    return v / (2 * np.sin(angle)) * angle

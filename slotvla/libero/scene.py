@@ -1,0 +1,130 @@
+"""Privileged geometry of a live LIBERO scene, read from the MuJoCo state (numpy only).
+
+The scripted expert plans from these numbers instead of from images: where each object's body is,
+the world-frame box around its geoms, where a region site sits, and the gripper's pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned world-frame box, metres."""
+
+    lo: np.ndarray  # (3,)
+    hi: np.ndarray  # (3,)
+
+    @property
+    def center(self) -> np.ndarray:
+        return (self.lo + self.hi) / 2
+
+    @property
+    def size(self) -> np.ndarray:
+        return self.hi - self.lo
+
+
+class Scene:
+    """Read-only views of one env's simulator: bodies, geoms, sites and the robot's hand."""
+
+    def __init__(self, env):
+        self.env = env.env if hasattr(env, "env") and hasattr(env.env, "sim") else env
+        self.sim = self.env.sim
+        model = self.sim.model
+        self._model = model._model if hasattr(model, "_model") else model
+        parents = np.asarray(self._model.body_parentid)
+        self._geoms: dict[str, np.ndarray] = {}
+        for name, body in self.env.obj_body_id.items():
+            sub = _subtree(parents, body)
+            geoms = np.flatnonzero(np.isin(np.asarray(self._model.geom_bodyid), sub))
+            self._geoms[name] = geoms
+        self._grip_site = model.site_name2id("gripper0_grip_site")
+
+    # --- the robot -------------------------------------------------------------------------------
+    def eef_pos(self) -> np.ndarray:
+        """(3,) world position of the grip site between the fingertips."""
+        return np.array(self.sim.data.site_xpos[self._grip_site])
+
+    def eef_rot(self) -> np.ndarray:
+        """(3, 3) world rotation of the grip site."""
+        return np.array(self.sim.data.site_xmat[self._grip_site]).reshape(3, 3)
+
+    def finger_gap(self) -> float:
+        """Distance between the two finger joints (m); about 0.08 open, near 0 closed on nothing."""
+        robot = self.env.robots[0]
+        qpos = self.sim.data.qpos[robot._ref_gripper_joint_pos_indexes]
+        return float(abs(qpos[0] - qpos[1]))
+
+    # --- objects, fixtures and sites -------------------------------------------------------------
+    def has_body(self, name: str) -> bool:
+        return name in self.env.obj_body_id
+
+    def body_pos(self, name: str) -> np.ndarray:
+        """(3,) world position of an object's or fixture's root body."""
+        return np.array(self.sim.data.body_xpos[self.env.obj_body_id[name]])
+
+    def body_rot(self, name: str) -> np.ndarray:
+        """(3, 3) world rotation of an object's or fixture's root body."""
+        return np.array(self.sim.data.body_xmat[self.env.obj_body_id[name]]).reshape(3, 3)
+
+    def box(self, name: str, collision_only: bool = True) -> Box:
+        """World-frame box around the geoms of a body and its children."""
+        geoms = self._geoms[name]
+        if collision_only:
+            solid = geoms[np.asarray(self._model.geom_contype)[geoms] != 0]
+            geoms = solid if len(solid) else geoms
+        corners = []
+        aabb = np.asarray(self._model.geom_aabb)[geoms]  # (n, 6): centre xyz, half sizes xyz, geom frame
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])  # (8, 3)
+        for g, box in zip(geoms, aabb, strict=True):
+            local = box[:3] + signs * box[3:]  # (8, 3)
+            rot = np.asarray(self.sim.data.geom_xmat[g]).reshape(3, 3)
+            corners.append(local @ rot.T + np.asarray(self.sim.data.geom_xpos[g]))
+        pts = np.concatenate(corners)
+        return Box(pts.min(0), pts.max(0))
+
+    def local_extents(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Half extents (3,) of the body's geoms along the body's own axes, and those axes (3, 3) as columns."""
+        rot = self.body_rot(name)
+        origin = self.body_pos(name)
+        geoms = self._geoms[name]
+        solid = geoms[np.asarray(self._model.geom_contype)[geoms] != 0]
+        geoms = solid if len(solid) else geoms
+        aabb = np.asarray(self._model.geom_aabb)[geoms]
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        pts = []
+        for g, box in zip(geoms, aabb, strict=True):
+            local = box[:3] + signs * box[3:]
+            grot = np.asarray(self.sim.data.geom_xmat[g]).reshape(3, 3)
+            world = local @ grot.T + np.asarray(self.sim.data.geom_xpos[g])
+            pts.append((world - origin) @ rot)  # into the body frame
+        pts = np.concatenate(pts)
+        return (pts.max(0) - pts.min(0)) / 2, rot
+
+    def site_pos(self, name: str) -> np.ndarray:
+        """(3,) world position of a named site (LIBERO regions are sites)."""
+        return np.array(self.sim.data.get_site_xpos(name))
+
+    def site_size(self, name: str) -> np.ndarray:
+        """(3,) half sizes of a site (a region's extent)."""
+        return np.array(self.sim.model.site_size[self.sim.model.site_name2id(name)])
+
+    def has_site(self, name: str) -> bool:
+        return name in self.sim.model.site_names
+
+    def object_state(self, name: str):
+        """LIBERO's own object-state object (contact, containment, joint queries)."""
+        return self.env.object_states_dict[name]
+
+
+def _subtree(parents: np.ndarray, root: int) -> np.ndarray:
+    """Body ids of `root` and all its descendants."""
+    inside = np.zeros(len(parents), dtype=bool)
+    inside[root] = True
+    for b in range(len(parents)):  # MuJoCo orders bodies parent-before-child
+        if b != root and inside[parents[b]]:
+            inside[b] = True
+    return np.flatnonzero(inside)
