@@ -1,0 +1,132 @@
+"""Episode log (atomic appends, torn tails, resume state), summary layout, and the scheduler's retries."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from slotvla_eval.jobs import error_record, plan_jobs
+from slotvla_eval.results import EpisodeLog
+from slotvla_eval.scheduler import RunAborted, Scheduler
+from slotvla_eval.summary import build_summary, summary_markdown
+
+from slotvla.libero.env import TaskSpec
+
+
+def _task(i: int, name: str) -> TaskSpec:
+    return TaskSpec("libero_goal", i, name, name.replace("_", " "), f"{name}.bddl", "libero_goal")
+
+
+def _record(task: str, trial: int, success: bool, error: str | None = None, attempt: int = 0, steps: int = 50):
+    return {"suite": "libero_goal", "task": task, "task_num": 1, "trial": trial, "seed": trial, "attempt": attempt,
+            "success": success, "steps": steps, "env_steps": steps + 10, "error": error, "restarted": 0,
+            "visual_tokens_per_step": 20.0, "latency_steps_ms": [1.0] * steps, "worker": 0}
+
+
+def test_log_trims_torn_tail_and_resumes(tmp_path):
+    log = EpisodeLog(tmp_path)
+    log.append(_record("a", 0, True))
+    log.append(_record("a", 1, False, error="env raised: boom"))  # has its retry left
+    log.append(_record("a", 2, False, error="env raised: boom", attempt=1))  # retry also erred: final
+    with open(tmp_path / "episodes.jsonl", "ab") as f:
+        f.write(b'{"suite": "libero_goal", "task": "a", "tri')  # a writer killed mid-line
+    log = EpisodeLog(tmp_path)
+    assert (tmp_path / "episodes.jsonl").read_bytes().endswith(b"\n")
+    done, attempts = log.state()
+    assert done == {("a", 0), ("a", 2)}
+    assert attempts == {("a", 1): 1}
+    log.append(_record("a", 3, True))
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    assert [json.loads(x)["trial"] for x in lines] == [0, 1, 2, 3]
+
+
+def test_log_refuses_another_runs_folder(tmp_path):
+    log = EpisodeLog(tmp_path)
+    log.check_run({"suite": "libero_goal", "seed": 0})
+    log.append(_record("a", 0, True))
+    with pytest.raises(ValueError, match="seed"):
+        EpisodeLog(tmp_path).check_run({"suite": "libero_goal", "seed": 1})
+
+
+def test_summary_in_table_order_with_tokens():
+    tasks = [{"task_num": 1, "task": "a", "instruction": "do a"}, {"task_num": 2, "task": "b", "instruction": "do b"}]
+    finals = [_record("a", 0, True), _record("a", 1, False), _record("b", 0, True),
+              _record("b", 1, False, error="worker crashed", attempt=1, steps=0)]
+    s = build_summary("libero_goal", tasks, finals, [{"eval_s": 10.0, "env_steps": 230}],
+                      {"label": "orc"}, planned=4)
+    o = s["overall"]
+    assert (o["episodes"], o["successes"], o["errors"]) == (4, 2, 1)
+    assert o["success_rate"] == pytest.approx(2 / 3, abs=1e-4)  # over the episodes that did not err
+    assert o["env_steps_per_s"] == pytest.approx(23.0)
+    assert o["visual_tokens_per_step"] == 20.0
+    assert list(s["per_task"]) == ["a", "b"] and s["per_task"]["a"]["success_rate"] == 0.5
+    md = summary_markdown(s).splitlines()
+    rows = [x for x in md if x.startswith("| **") or x.startswith("| Task")]
+    assert rows == ["| **Average** | 0.67 |", "| **No. Token** | 20 |", "| Task 1 | 0.50 |", "| Task 2 | 1.00 |"]
+
+
+class _ScriptedWorker:
+    """A stand-in worker process for the scheduler: answers jobs at once, erring or dying on cue."""
+
+    def __init__(self, wid, fail_keys, die_on, log):
+        self.wid, self.fail_keys, self.die_on, self.log = wid, fail_keys, die_on, log
+        self.outbox, self._dead = [{"type": "ready", "policy": {"label": "fake"}}], None
+
+    def send(self, msg):
+        job = msg["job"]
+        key = (job["task"]["name"], job["trial"], job["attempt"])
+        if self._dead:
+            return  # a dead process reads nothing
+        self.log.append((self.wid, key))
+        if key in self.die_on:
+            self._dead = "exit code -9"
+            return
+        rec = _record(job["task"]["name"], job["trial"], True)
+        rec.update(attempt=job["attempt"], worker=self.wid, error="env raised: x" if key in self.fail_keys else None)
+        self.outbox.append({"type": "result", "record": rec})
+
+    def poll(self):
+        out, self.outbox = self.outbox, []  # what it wrote before dying is still read
+        return out
+
+    def dead(self):
+        return self._dead
+
+    def stop(self):
+        pass
+
+
+def test_scheduler_retries_errors_once_and_replaces_dead_workers():
+    tasks = [_task(0, "a"), _task(1, "b")]
+    jobs = plan_jobs(tasks, [1, 2], trials=3, base_seed=0)
+    fail = {("a", 0, 0), ("b", 1, 0), ("b", 1, 1)}  # b/1 fails on its retry too
+    die = {("a", 2, 0)}
+    sent, seen = [], []
+    sched = Scheduler(lambda wid: _ScriptedWorker(wid, fail, die, sent), 2, 2, jobs,
+                      lambda rec, final: seen.append((rec["task"], rec["trial"], rec["attempt"], rec["error"], final)))
+    sched.run()
+    finals = {(t, i): (a, e) for t, i, a, e, f in seen if f}
+    assert len(finals) == 6
+    assert finals[("a", 0)] == (1, None)  # retried, then fine
+    assert finals[("b", 1)][0] == 1 and finals[("b", 1)][1] is not None  # erred twice: final error
+    assert finals[("a", 2)] == (1, None)
+    crash = [s for s in seen if s[:2] == ("a", 2) and not s[4]]
+    assert crash and crash[0][3].startswith("worker crashed: exit code -9")
+    assert max(w for w, _ in sent) == 2  # a third worker replaced the dead one
+
+
+def test_scheduler_aborts_when_policy_cannot_start():
+    class NoPolicy(_ScriptedWorker):
+        def __init__(self, *a):
+            super().__init__(*a)
+            self.outbox = [{"type": "fatal", "error": "policy could not start: UNAVAILABLE"}]
+
+    jobs = plan_jobs([_task(0, "a")], [1], trials=2, base_seed=0)
+    with pytest.raises(RunAborted, match="policy could not start"):
+        Scheduler(lambda wid: NoPolicy(wid, set(), set(), []), 1, 2, jobs, lambda r, f: None).run()
+
+
+def test_error_record_has_every_key_of_a_finished_one():
+    job = plan_jobs([_task(0, "a")], [1], trials=1, base_seed=0)[0]
+    rec = error_record(job, "env creation failed: x", 3)
+    assert rec["error"] == "env creation failed: x" and rec["success"] is False and rec["worker"] == 3
