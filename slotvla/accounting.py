@@ -63,8 +63,8 @@ def model_report(model: SlotVLA, device: torch.device | str = "cpu") -> dict[str
         "dense_tokens": cfg.dense_tokens,
         "language_tokens": cfg.accounting_language_tokens,
         "decoder_tokens_per_step": cfg.visual_tokens_per_step + cfg.accounting_language_tokens + 1 + cfg.action_dim - 1,
-        "gmacs_per_step": round(flops / 2e9, 3),
-        "gflops_per_step": round(flops / 1e9, 3),
+        "gmacs_per_step": round(flops / 2e9, 6),
+        "gflops_per_step": round(flops / 1e9, 6),
         "flops_counting": "FlopCounterMode: 2 FLOPs per multiply-accumulate; gmacs = gflops / 2",
         "device": str(device),
     }

@@ -36,8 +36,15 @@ class HFDecoder(nn.Module):
             lora = LoraConfig(r=cfg.lora_rank, lora_alpha=cfg.lora_alpha, target_modules=list(cfg.lora_targets))
             lm = get_peft_model(lm, lora)
         self.lm = lm
-        # The transformer body without the vocabulary head (saves a 32k-way projection per token).
-        self.body = lm.get_base_model().get_decoder() if cfg.lora_rank > 0 else lm.get_decoder()
+        self.lora = cfg.lora_rank > 0
+
+    @property
+    def body(self) -> nn.Module:
+        """The transformer body without the vocabulary head (saves a 32k-way projection per token).
+
+        A property, not a submodule, so that its weights are saved once, under `lm`.
+        """
+        return self.lm.get_base_model().get_decoder() if self.lora else self.lm.get_decoder()
 
     def forward(self, embeds: torch.Tensor, valid: torch.Tensor, positions: torch.Tensor, cache: Any):
         """embeds (B, L, D), valid (B, L_past + L) bool, positions (B, L) -> hidden (B, L, D), cache."""
