@@ -1,0 +1,86 @@
+"""The model card (README.md) of a trained checkpoint, rendered from its training history.
+
+`training.json` beside the weights keeps one record per stage run (command, data, settings, time,
+throughput, final losses, stage-1 quality); stage 2 copies the stage-1 records of its --init
+checkpoint, so the final card tells the whole story. Evaluation tables are added by hand from the
+output of `slotvla eval`, under the marker line, and are kept when the card is re-rendered.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+HISTORY_FILE = "training.json"
+EVAL_MARKER = "<!-- evaluation: kept when the card is re-rendered -->"
+
+
+def read_history(ckpt_dir: str | Path | None) -> list[dict[str, Any]]:
+    """The training records of a checkpoint directory ([] when it has none)."""
+    if ckpt_dir is None:
+        return []
+    path = Path(ckpt_dir) / HISTORY_FILE
+    return json.loads(path.read_text())["runs"] if path.is_file() else []
+
+
+def write_history(ckpt_dir: str | Path, runs: list[dict[str, Any]]) -> None:
+    """Write training.json with the given records."""
+    Path(ckpt_dir, HISTORY_FILE).write_text(json.dumps({"runs": runs}, indent=2) + "\n")
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def render_card(cfg: dict[str, Any], runs: list[dict[str, Any]], previous_card: str | None = None) -> str:
+    """Markdown model card: model, each stage's data/command/settings/figures, kept evaluation text."""
+    q01 = [round(x, 4) for x in cfg["action_q01"]]
+    q99 = [round(x, 4) for x in cfg["action_q99"]]
+    lines = [
+        f"# SlotVLA {cfg['variant']} ({cfg['preset']} preset), trained by `slotvla train`",
+        "",
+        "## Model",
+        "",
+        f"- variant `{cfg['variant']}`, {cfg['num_slots']} slots, {cfg['slot_iters']} slot iterations, "
+        f"filter {'on' if cfg['use_filter'] else 'off'} (kept slots {cfg['kept_slots']}), "
+        f"carryover {'on' if cfg['carryover'] else 'off'}, {cfg['num_relation_queries']} relation queries",
+        f"- cameras {', '.join(cfg['cameras'])} at {cfg['image_size']}x{cfg['image_size']} RGB; "
+        f"action q01 {q01}, q99 {q99}",
+        "",
+    ]
+    for run in runs:
+        resumed = f" (this process resumed at step {run['start_step']})" if run.get("resumed") else ""
+        losses = ", ".join(f"{k} {_fmt(v)}" for k, v in sorted(run["final"].items()) if k.startswith("loss"))
+        lines += [
+            f"## Stage {run['stage']} ({run['end_step']} steps)",
+            "",
+            f"- data: `{run['data']}` split `{run['split']}`: {run['windows']} windows of "
+            f"{run['window']} frames from {run['episodes']} episodes",
+            f"- command: `{run['command']}`",
+            f"- settings: batch {run['batch_size']} x {run['world']} process(es), lr {run['lr']}, "
+            f"device {run['device']}, seed {run['seed']}",
+            f"- wall time {run['wall_s']:.0f} s{resumed}; throughput {run['frames_per_s']:.1f} frames/s",
+            f"- final losses (mean of the last 50 steps): {losses}",
+        ]
+        if run.get("quality"):
+            q = run["quality"]
+            lines += [
+                f"- stage-1 quality on `{run.get('quality_split', 'val')}` "
+                f"({q['relevant_boxes']} relevant boxes, {q['frames_with_relevant']} frames, "
+                f"{q['transitions']} transitions):",
+                f"  - mean IoU of matched boxes of task-relevant objects: {_fmt(q['relevant_box_iou'])}",
+                f"  - frames whose kept slots cover every task-relevant object: {_fmt(q['kept_cover_rate'])}",
+                f"  - object transitions t -> t+1 kept on the same slot: {_fmt(q['slot_persistence'])}",
+            ]
+        lines.append("")
+    lines += [EVAL_MARKER, ""]
+    if previous_card and EVAL_MARKER in previous_card:
+        kept = previous_card.split(EVAL_MARKER, 1)[1].strip()
+        if kept:
+            lines += [kept, ""]
+    else:
+        lines += ["## Evaluation", "", "Not evaluated yet.", ""]
+    return "\n".join(lines)

@@ -1,0 +1,91 @@
+"""`slotvla train`: stage 1 (object-centric encoder) or stage 2 (relations + action decoder).
+
+    slotvla train --stage 1 --data DIR --out CKPT1 [--variant orc|oc] [ablation flags]
+    slotvla train --stage 2 --data DIR --init CKPT1 --out CKPT2
+    torchrun --nproc-per-node G -m slotvla.cli train ...            (DDP, one process per GPU)
+
+A killed run restarted with the same command resumes from OUT/train_state_stage{N}.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "train SlotVLA: --stage 1 (slots, heads, filter) or --stage 2 (relation encoder, action decoder)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from slotvla.commands.init import add_model_flags
+
+    p.add_argument("--stage", type=int, choices=(1, 2), required=True)
+    p.add_argument("--data", required=True, help="LIBERO+ dataset directory (slotvla annotate --out)")
+    p.add_argument("--out", required=True, help="checkpoint directory to write (and resume in)")
+    p.add_argument("--init", default=None, help="checkpoint to start from (stage 2: the stage-1 checkpoint)")
+    add_model_flags(p)  # used when there is no --init; ablation flags also override an --init config
+    p.add_argument("--suites", default=None, help="comma-separated suites to train on (default: all in --data)")
+    p.add_argument("--window", type=int, default=4, help="consecutive frames per window (slots carried)")
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--batch-size", type=int, default=8, help="windows per step and per process")
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--warmup-steps", type=int, default=50)
+    p.add_argument("--weight-decay", type=float, default=0.01)
+    p.add_argument("--grad-clip", type=float, default=1.0)
+    p.add_argument("--save-every", type=int, default=100)
+    p.add_argument("--stop-after", type=int, default=None, help="stop after this many steps (resume later)")
+    p.add_argument("--workers", type=int, default=0, help="data loader worker processes")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.add_argument("--no-amp", action="store_true", help="train in float32 on GPU too")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--track-temperature", type=float, default=0.1, help="tau of the tracking loss")
+    p.add_argument("--track-gap", type=int, default=1, help="frames apart that still count as nearby")
+    p.add_argument("--quality-windows", type=int, default=256, help="val windows for stage-1 quality")
+    p.add_argument("--json", default=None, metavar="FILE", help="write the summary JSON to FILE ('-': stdout)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+
+    from slotvla.commands.init import overrides_from
+    from slotvla.train.run import TrainRequest, run_training
+
+    request = TrainRequest(
+        stage=args.stage,
+        data=args.data,
+        out=args.out,
+        init=args.init,
+        variant=args.variant,
+        preset=args.preset,
+        overrides=overrides_from(args),
+        suites=tuple(args.suites.split(",")) if args.suites else None,
+        window=args.window,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        warmup_steps=args.warmup_steps,
+        weight_decay=args.weight_decay,
+        grad_clip=args.grad_clip,
+        save_every=args.save_every,
+        stop_after=args.stop_after,
+        workers=args.workers,
+        device=args.device,
+        amp=not args.no_amp,
+        threads=args.threads,
+        seed=args.seed,
+        track_temperature=args.track_temperature,
+        track_gap=args.track_gap,
+        quality_windows=args.quality_windows,
+        command="slotvla " + shlex.join(sys.argv[1:]),
+    )
+    summary = run_training(request)
+    if args.json:
+        import json
+
+        text = json.dumps(summary)
+        if args.json == "-":
+            print(text)
+        else:
+            with open(args.json, "w") as f:
+                f.write(text + "\n")
+        sys.stderr.flush()
+    return 0

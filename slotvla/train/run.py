@@ -1,0 +1,260 @@
+"""One `slotvla train` run as library code: build the model and data, fit one stage, write the result.
+
+The command module only parses flags into a `TrainRequest`; tests and scripts call `run_training`.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from slotvla.model.slotvla import SlotVLA
+
+
+@dataclass(frozen=True)
+class TrainRequest:
+    """Everything one stage's run needs; mirrors the flags of `slotvla train`."""
+
+    stage: int
+    data: str
+    out: str
+    init: str | None = None
+    variant: str = "orc"
+    preset: str = "tiny"
+    overrides: dict[str, Any] = field(default_factory=dict)  # ModelConfig fields (ablation flags)
+    suites: tuple[str, ...] | None = None
+    window: int = 4
+    steps: int = 2000
+    batch_size: int = 8
+    lr: float = 3e-4
+    warmup_steps: int = 50
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    save_every: int = 100
+    stop_after: int | None = None
+    workers: int = 0
+    device: str = "auto"
+    amp: bool = True
+    threads: int | None = None
+    seed: int = 0
+    track_temperature: float = 0.1
+    track_gap: int = 1
+    quality_windows: int = 256
+    command: str | None = None  # recorded in the model card; defaults to this process's argv
+
+
+def build_model(req: TrainRequest) -> SlotVLA:
+    """The model to train: --init's checkpoint (with ablation overrides applied) or a fresh preset."""
+    from slotvla.checkpoint import load_checkpoint
+    from slotvla.model.config import preset_config
+
+    torch.manual_seed(req.seed)
+    if req.init is None:
+        if req.stage == 2 and req.variant != "dense":
+            raise ValueError(
+                "stage 2 freezes the stage-1 encoder, so it needs --init CKPT written by `slotvla train --stage 1`"
+            )
+        return SlotVLA(preset_config(req.variant, req.preset, **req.overrides))
+    model = load_checkpoint(req.init)
+    if not req.overrides:
+        return model
+    cfg = model.cfg.replace(**req.overrides)
+    if cfg == model.cfg:
+        return model
+    # e.g. stage 2 with --kept-slots 8 on a stage-1 checkpoint trained with 4: the stage-1 weights do
+    # not depend on such settings, so every tensor whose name and shape still fit is carried over.
+    fresh = SlotVLA(cfg)
+    old = model.state_dict()
+    state = fresh.state_dict()
+    for k, v in state.items():
+        if k in old and old[k].shape == v.shape:
+            state[k] = old[k]
+    fresh.load_state_dict(state)
+    if req.stage == 2:
+        from slotvla.train.stage2 import frozen_modules
+
+        prefixes = {n for n, m in fresh.named_modules() if any(m is f for f in frozen_modules(fresh))}
+        lost = [k for k in state if any(k.startswith(p + ".") for p in prefixes) and k not in old]
+        lost += [
+            k
+            for k in state
+            if k in old and old[k].shape != state[k].shape and any(k.startswith(p + ".") for p in prefixes)
+        ]
+        if lost:
+            raise ValueError(f"--init {req.init} lacks stage-1 weights for the overridden config: {lost[:3]}")
+    return fresh
+
+
+def _dataset(req: TrainRequest, split: str):
+    from slotvla.data.dataset import LiberoPlusWindows
+
+    return LiberoPlusWindows(req.data, window=req.window, suites=list(req.suites) if req.suites else None, split=split)
+
+
+def _collate():
+    from slotvla.data.dataset import collate
+
+    return collate
+
+
+def dataset_actions(dataset) -> torch.Tensor:
+    """(N, 7) every kept action of the dataset's episodes, for the q01/q99 normaliser."""
+    if hasattr(dataset, "all_actions"):
+        return torch.as_tensor(dataset.all_actions(), dtype=torch.float32)
+    # fallback: read windows; each frame is counted once per window it appears in (same quantiles
+    # up to edge effects), and images are loaded too, which is slow on big datasets
+    return torch.cat([torch.as_tensor(dataset[i]["actions"]) for i in range(len(dataset))])
+
+
+def _episode_count(dataset) -> int | str:
+    for name in ("num_episodes", "episodes"):
+        v = getattr(dataset, name, None)
+        if v is not None:
+            return v() if callable(v) else (v if isinstance(v, int) else len(v))
+    return "?"
+
+
+def _matched_iou(extras: dict) -> dict[str, float]:
+    from slotvla.train.box_ops import cxcywh_to_xyxy, paired_box_iou
+
+    frame, slot, gt = extras["matching"].pairs()
+    if frame.numel() == 0:
+        return {}
+    iou = paired_box_iou(
+        cxcywh_to_xyxy(extras["boxes"][frame, slot]), cxcywh_to_xyxy(extras["gt_boxes"][frame, gt].float())
+    )
+    return {"matched_iou": float(iou.mean())}
+
+
+def run_training(req: TrainRequest) -> dict[str, Any]:
+    """Train one stage as requested; write the checkpoint, log, plot and card; return the summary."""
+    from slotvla.actions import ActionCodec, percentiles
+    from slotvla.checkpoint import CARD_FILE, save_checkpoint
+    from slotvla.train.card import read_history, render_card, write_history
+    from slotvla.train.distributed import barrier, setup_runtime, teardown
+    from slotvla.train.losses import Stage1Weights
+    from slotvla.train.trainer import TrainConfig, fit
+
+    if req.threads:
+        torch.set_num_threads(req.threads)
+    runtime = setup_runtime(req.device)
+    out = Path(req.out)
+    model = build_model(req)
+    train_set = _dataset(req, "train")
+    collate = _collate()
+    cfg = TrainConfig(
+        stage=req.stage,
+        steps=req.steps,
+        batch_size=req.batch_size,
+        lr=req.lr,
+        warmup_steps=req.warmup_steps,
+        weight_decay=req.weight_decay,
+        grad_clip=req.grad_clip,
+        save_every=req.save_every,
+        seed=req.seed,
+        num_workers=req.workers,
+        amp=req.amp,
+        stop_after=req.stop_after,
+    )
+    if req.stage == 1:
+        from slotvla.train.stage1 import Stage1Objective, stage1_parameters
+
+        objective = Stage1Objective(
+            Stage1Weights(track_temperature=req.track_temperature, track_max_frame_gap=req.track_gap)
+        )
+        trainable, prepare, metrics = stage1_parameters(model), None, _matched_iou
+    else:
+        from slotvla.train.stage2 import Stage2Objective, freeze_stage1, stage2_parameters
+
+        q01, q99 = percentiles(dataset_actions(train_set).numpy())
+        model.cfg = model.cfg.replace(action_q01=q01, action_q99=q99)
+        objective = Stage2Objective(ActionCodec(q01, q99, model.cfg.action_bins))
+        trainable, prepare = stage2_parameters(model), freeze_stage1
+        metrics = lambda ex: {"bin_accuracy": float(ex["bin_accuracy"])}  # noqa: E731
+    extra = {"model_config": model.cfg.to_dict(), "window": req.window, "data": str(req.data)}
+    result = fit(
+        model,
+        objective,
+        trainable,
+        train_set,
+        collate,
+        cfg,
+        out,
+        runtime,
+        req.window,
+        prepare=prepare,
+        extra_state=extra,
+        metrics=metrics,
+    )
+    quality = None
+    if req.stage == 1 and result.end_step == req.steps and runtime.is_main:
+        quality = _quality(model, objective, req, runtime.device, collate)
+    summary: dict[str, Any] = {
+        "stage": req.stage,
+        "out": str(out),
+        "variant": model.cfg.variant,
+        "start_step": result.start_step,
+        "end_step": result.end_step,
+        "steps": req.steps,
+        "finished": result.end_step == req.steps,
+        "frames_per_s": result.frames_per_s,
+        "wall_s": result.wall_s,
+        "device": str(runtime.device),
+        "world": runtime.world,
+        "final": result.final,
+        "quality": quality,
+    }
+    if runtime.is_main:
+        base = read_history(req.init) if req.init else read_history(out)
+        earlier = [r for r in read_history(out) if r["stage"] == req.stage]
+        record = {
+            **summary,
+            "data": str(req.data),
+            "split": "train",
+            "windows": len(train_set),
+            "window": req.window,
+            "episodes": _episode_count(train_set),
+            "command": req.command or "slotvla " + shlex.join(sys.argv[1:]),
+            "batch_size": req.batch_size,
+            "lr": req.lr,
+            "seed": req.seed,
+            "resumed": result.resumed,
+            # a chunked run (--stop-after, or a kill) sums the wall time of its processes
+            "wall_s": result.wall_s + (earlier[-1]["wall_s"] if earlier and result.resumed else 0.0),
+            "quality_split": "val",
+        }
+        runs = [r for r in base if r["stage"] < req.stage] + [record]
+        previous = (out / CARD_FILE).read_text() if (out / CARD_FILE).is_file() else None
+        save_checkpoint(model, out, render_card(model.cfg.to_dict(), runs, previous))
+        write_history(out, runs)
+        print(
+            f"stage {req.stage}: steps {result.start_step}->{result.end_step} of {req.steps}, "
+            f"{result.frames_per_s:.1f} frames/s on {runtime.device} x{runtime.world} "
+            f"(batch {req.batch_size} x window {req.window}), wall {result.wall_s:.0f} s",
+            file=sys.stderr,
+        )
+    barrier(runtime)
+    teardown(runtime)
+    return summary
+
+
+def _quality(model, objective, req: TrainRequest, device: torch.device, collate) -> dict[str, Any] | None:
+    """Stage-1 quality on up to req.quality_windows evenly spaced windows of the val split."""
+    from slotvla.train.quality import stage1_quality
+
+    try:
+        val = _dataset(req, "val")
+    except (ValueError, FileNotFoundError):
+        return None
+    if len(val) == 0:
+        return None
+    n = min(len(val), req.quality_windows)
+    idx = [int(i * len(val) / n) for i in range(n)]
+    batches = (collate([val[i] for i in idx[s : s + req.batch_size]]) for s in range(0, n, req.batch_size))
+    torch.manual_seed(req.seed)  # the slot noise of the evaluation
+    return stage1_quality(model, objective, batches, device, req.window)

@@ -1,0 +1,196 @@
+"""The training loop: stage 2 leaves stage 1 untouched, and a killed run resumes exactly."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from _windows import ToyWindows, collate
+
+from slotvla.actions import ActionCodec
+from slotvla.model.config import DecoderConfig, EncoderConfig, preset_config
+from slotvla.model.slotvla import SlotVLA
+from slotvla.train.distributed import Runtime
+from slotvla.train.stage1 import Stage1Objective, stage1_parameters
+from slotvla.train.stage2 import Stage2Objective, freeze_stage1, frozen_modules, stage2_parameters
+from slotvla.train.train_state import load_train_state
+from slotvla.train.trainer import StepBatchSampler, TrainConfig, fit, lr_at
+
+CPU = Runtime(rank=0, world=1, device=torch.device("cpu"))
+# a small model on 64 px frames keeps each step well under a second on a shared CPU
+SMALL = {
+    "num_slots": 6,
+    "kept_slots": 2,
+    "num_relation_queries": 4,
+    "slot_iters": 2,
+    "image_size": 64,
+    "d_model": 64,
+    "slot_mlp_hidden": 64,
+    "encoder": EncoderConfig(grid=8, conv_channels=(16, 32, 32)),
+    "decoder": DecoderConfig(d_model=64, n_layers=2, n_heads=4, d_ff=128),
+}
+
+
+def _model(variant: str = "orc", seed: int = 0) -> SlotVLA:
+    torch.manual_seed(seed)
+    return SlotVLA(preset_config(variant, "tiny", **SMALL))
+
+
+def _data() -> ToyWindows:
+    return ToyWindows(size=64)
+
+
+def _stage1_state(model: SlotVLA) -> dict[str, torch.Tensor]:
+    """Every parameter and buffer of the stage-1 modules, by its full name in the model."""
+    frozen = frozen_modules(model)
+    prefixes = [n for n, m in model.named_modules() if any(m is f for f in frozen)]
+    return {
+        k: v.detach().clone()
+        for k, v in model.state_dict().items()
+        if any(k == p or k.startswith(p + ".") for p in prefixes)
+    }
+
+
+def _stage1(model, tmp_path, **kw):
+    cfg = TrainConfig(stage=1, steps=kw.pop("steps", 2), batch_size=2, warmup_steps=1, save_every=50, **kw)
+    return fit(model, Stage1Objective(), stage1_parameters(model), _data(), collate, cfg, tmp_path, CPU, 3)
+
+
+def _stage2(model, tmp_path, **kw):
+    codec = ActionCodec((-1.0,) * 7, (1.0,) * 7)
+    cfg = TrainConfig(stage=2, steps=kw.pop("steps", 3), batch_size=2, warmup_steps=1, save_every=50, **kw)
+    return fit(
+        model,
+        Stage2Objective(codec),
+        stage2_parameters(model),
+        _data(),
+        collate,
+        cfg,
+        tmp_path,
+        CPU,
+        3,
+        prepare=freeze_stage1,
+    )
+
+
+def test_stage2_leaves_every_stage1_weight_bit_identical(tmp_path):
+    model = _model()
+    _stage1(model, tmp_path / "s1")
+    stage1_before = _stage1_state(model)
+    others_before = {n: p.detach().clone() for n, p in model.named_parameters() if n.startswith("decoder.")}
+    _stage2(model, tmp_path / "s2")
+    stage1_after = _stage1_state(model)
+    assert stage1_before.keys() == stage1_after.keys() and len(stage1_before) > 50
+    for n, t in stage1_before.items():
+        assert torch.equal(t, stage1_after[n]), n
+    changed = [n for n, p in model.named_parameters() if n in others_before and not torch.equal(p, others_before[n])]
+    assert changed, "stage 2 did not train the action decoder"
+    assert any(n.startswith("relation_encoder.") for n, p in model.named_parameters() if p.requires_grad)
+
+
+def test_stage1_trains_exactly_the_stage1_modules(tmp_path):
+    model = _model()
+    before = {n: p.detach().clone() for n, p in model.named_parameters()}
+    _stage1(model, tmp_path)
+    stage1 = {id(p) for p in stage1_parameters(model)}
+    for n, p in model.named_parameters():
+        moved = not torch.equal(p.detach(), before[n])
+        if id(p) not in stage1:
+            assert not moved, f"stage 1 changed {n}"
+    assert any(not torch.equal(p.detach(), before[n]) for n, p in model.named_parameters() if n.startswith("slot_"))
+
+
+def test_dense_has_no_stage1():
+    with pytest.raises(ValueError, match="dense"):
+        stage1_parameters(_model("dense"))
+
+
+class _Killed(RuntimeError):
+    pass
+
+
+def _killing(objective, calls: int):
+    """The objective, but the process "dies" on its `calls`-th call (as a kill -9 would)."""
+    count = {"n": 0}
+
+    def run(model, batch, device):
+        count["n"] += 1
+        if count["n"] == calls:
+            raise _Killed
+        return objective(model, batch, device)
+
+    return run
+
+
+def test_a_killed_run_resumes_with_the_same_steps_and_optimizer_state(tmp_path):
+    steps = 6
+
+    def run(out, objective=None, model=None):
+        model = model or _model()
+        cfg = TrainConfig(stage=1, steps=steps, batch_size=2, warmup_steps=2, save_every=2)
+        objective = objective or Stage1Objective()
+        return model, fit(model, objective, stage1_parameters(model), _data(), collate, cfg, out, CPU, 3)
+
+    ref_model, ref = run(tmp_path / "ref")
+    assert ref.end_step == steps and not ref.resumed
+    # killed during step 4: the last saved state is step 2, and steps 3 was logged after it
+    with pytest.raises(_Killed):
+        run(tmp_path / "cut", objective=_killing(Stage1Objective(), 4))
+    log = tmp_path / "cut" / "loss_stage1.jsonl"
+    assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1, 2, 3]
+    # the same command again, in a "new process": a freshly built model with other weights
+    resumed_model, resumed = run(tmp_path / "cut", model=_model(seed=123))
+    assert resumed.resumed and resumed.start_step == 2 and resumed.end_step == steps
+    assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == list(range(1, steps + 1))
+    for (n, a), b in zip(ref_model.state_dict().items(), resumed_model.state_dict().values(), strict=True):
+        assert torch.equal(a, b), n
+    # optimizer states agree too
+    opt_a = torch.optim.AdamW(stage1_parameters(m_a := _model()))
+    opt_b = torch.optim.AdamW(stage1_parameters(m_b := _model()))
+    sa = load_train_state(tmp_path / "ref" / "train_state_stage1", m_a, opt_a, "cpu")
+    sb = load_train_state(tmp_path / "cut" / "train_state_stage1", m_b, opt_b, "cpu")
+    assert sa.step == sb.step == steps
+    for pid, entries in opt_a.state_dict()["state"].items():
+        for key, value in entries.items():
+            assert torch.equal(value, opt_b.state_dict()["state"][pid][key]), (pid, key)
+    # a finished run restarted is a no-op that reports the same end
+    _, again = run(tmp_path / "cut")
+    assert again.start_step == again.end_step == steps
+
+
+def test_resume_refuses_a_different_setup(tmp_path):
+    model = _model()
+    _stage1(model, tmp_path, steps=1)
+    cfg = TrainConfig(stage=1, steps=2, batch_size=2, save_every=50)
+    other = _model()
+    with pytest.raises(ValueError, match="window"):
+        fit(
+            other,
+            Stage1Objective(),
+            stage1_parameters(other),
+            _data(),
+            collate,
+            cfg,
+            tmp_path,
+            CPU,
+            3,
+            extra_state={"window": 5},
+        )
+
+
+def test_sampler_batches_depend_only_on_seed_step_and_rank():
+    a = StepBatchSampler(100, 4, seed=1, start=0, stop=10)
+    b = StepBatchSampler(100, 4, seed=1, start=6, stop=10)
+    assert list(a)[6:] == list(b)
+    r0 = StepBatchSampler(100, 4, seed=1, start=0, stop=1, rank=0, world=2).indices(0)
+    r1 = StepBatchSampler(100, 4, seed=1, start=0, stop=1, rank=1, world=2).indices(0)
+    assert len(r0) == len(r1) == 4 and r0 != r1
+
+
+def test_lr_schedule_warms_up_then_decays():
+    cfg = TrainConfig(stage=1, steps=100, lr=1e-3, warmup_steps=10)
+    assert lr_at(0, cfg) == pytest.approx(1e-4)
+    assert lr_at(9, cfg) == pytest.approx(1e-3)
+    assert lr_at(50, cfg) < lr_at(10, cfg)
+    assert lr_at(100, cfg) == pytest.approx(1e-4)
