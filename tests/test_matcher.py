@@ -26,8 +26,7 @@ def test_matcher_finds_the_brute_force_optimum():
     for f in range(n_frames):
         cost = matcher.cost_matrix(pred[f], gt[f])  # (K, G)
         best = min(
-            sum(cost[s, j].item() for j, s in enumerate(perm))
-            for perm in itertools.permutations(range(n_slots), n_gt)
+            sum(cost[s, j].item() for j, s in enumerate(perm)) for perm in itertools.permutations(range(n_slots), n_gt)
         )
         got = sum(cost[m.gt_to_slot[f, j], j].item() for j in range(n_gt))
         assert got == pytest.approx(best, abs=1e-5)

@@ -64,8 +64,7 @@ def plot_loss_log(log_path: str | Path, png_path: str | Path, keys: list[str] | 
             ax.plot(steps, vals, lw=0.6, alpha=0.5)
             w = max(1, len(vals) // 20)
             smooth = [
-                sum(vals[max(0, i - w + 1) : i + 1]) / len(vals[max(0, i - w + 1) : i + 1])
-                for i in range(len(vals))
+                sum(vals[max(0, i - w + 1) : i + 1]) / len(vals[max(0, i - w + 1) : i + 1]) for i in range(len(vals))
             ]
             ax.plot(steps, smooth, lw=1.5)
         ax.set_title(key, fontsize=9)

@@ -160,6 +160,4 @@ class Stage1Weights:
         if self.track_temperature <= 0:
             raise ValueError(f"Stage1Weights.track_temperature is {self.track_temperature}, expected > 0")
         if self.track_max_frame_gap < 1:
-            raise ValueError(
-                f"Stage1Weights.track_max_frame_gap is {self.track_max_frame_gap}, expected >= 1"
-            )
+            raise ValueError(f"Stage1Weights.track_max_frame_gap is {self.track_max_frame_gap}, expected >= 1")

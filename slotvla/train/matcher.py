@@ -86,13 +86,9 @@ class HungarianMatcher:
         if pred_boxes.dim() != 3 or pred_boxes.shape[-1] != 4:
             raise ValueError(f"pred_boxes has shape {tuple(pred_boxes.shape)}, expected (F, K, 4)")
         if gt_boxes.dim() != 3 or gt_boxes.shape[-1] != 4 or gt_boxes.shape[0] != pred_boxes.shape[0]:
-            raise ValueError(
-                f"gt_boxes has shape {tuple(gt_boxes.shape)}, expected ({pred_boxes.shape[0]}, G, 4)"
-            )
+            raise ValueError(f"gt_boxes has shape {tuple(gt_boxes.shape)}, expected ({pred_boxes.shape[0]}, G, 4)")
         if gt_valid.shape != gt_boxes.shape[:2]:
-            raise ValueError(
-                f"gt_valid has shape {tuple(gt_valid.shape)}, expected {tuple(gt_boxes.shape[:2])}"
-            )
+            raise ValueError(f"gt_valid has shape {tuple(gt_valid.shape)}, expected {tuple(gt_boxes.shape[:2])}")
         n_frames, n_slots, _ = pred_boxes.shape
         n_gt = gt_boxes.shape[1]
         pred = pred_boxes.detach().float().cpu()

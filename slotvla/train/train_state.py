@@ -132,13 +132,9 @@ def load_train_state(
     """Restore model, optimizer and RNG states saved by `save_train_state`; returns step and extra."""
     found = find_train_state(directory)
     if found is None:
-        raise FileNotFoundError(
-            f"no complete training state in {directory} (expected {', '.join(STATE_FILES)})"
-        )
+        raise FileNotFoundError(f"no complete training state in {directory} (expected {', '.join(STATE_FILES)})")
     state = json.loads((found / "state.json").read_text())
-    missing, unexpected = load_model(
-        model, str(found / "model.safetensors"), strict=False, device=str(device)
-    )
+    missing, unexpected = load_model(model, str(found / "model.safetensors"), strict=False, device=str(device))
     if missing or unexpected:
         raise ValueError(
             f"training state {found} does not fit the model: missing {sorted(missing)[:5]}, "
