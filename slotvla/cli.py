@@ -15,6 +15,7 @@ import sys
 COMMANDS: dict[str, str] = {
     "init": "slotvla.commands.init",
     "info": "slotvla.commands.info",
+    "train": "slotvla.train.command",
     "eval": "slotvla_eval.command",
     "eval-bench": "slotvla_eval.bench_command",
 }
