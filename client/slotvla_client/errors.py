@@ -1,0 +1,21 @@
+"""`PolicyError`: every failed call, with the gRPC status code and the server's message."""
+
+from __future__ import annotations
+
+import grpc
+
+
+class PolicyError(grpc.RpcError):
+    """A call failed: `.code` is a `grpc.StatusCode`, `.details` the server's message (names the field).
+
+    It subclasses `grpc.RpcError`, so `except grpc.RpcError` also catches it; unlike a raw RpcError,
+    `code` and `details` are attributes, not methods.
+    """
+
+    def __init__(self, code: grpc.StatusCode, details: str) -> None:
+        super().__init__(f"{code.name}: {details}")
+        self.code = code
+        self.details = details
+
+    def __reduce__(self):  # keeps it picklable for multiprocessing result queues (no custom state)
+        return (type(self), (self.code, self.details))

@@ -1,0 +1,163 @@
+"""Cross-episode dynamic batching: concurrent Act calls of different episodes -> one `policy.step`.
+
+A batch closes when it holds `max_batch` calls, when every recently active episode is already in it
+(waiting longer could not add anyone: a lone episode is not delayed), or `max_delay_s` after its
+first call arrived. The model step runs on one dedicated thread (torch releases the GIL inside its
+kernels), so the event loop keeps accepting calls, and the next batch fills while this one computes.
+Episodes at different steps share a batch; the policy treats each row on its own.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """One episode's share of a batched model step."""
+
+    action: np.ndarray  # (action_dim,) float32, env units
+    state: Any  # the episode's new EpisodeState
+    explanation: Any  # slotvla.policy.Explanation, or None when not asked for
+    language_tokens: int
+    queue_ms: float  # from submit to the start of the model step
+    inference_ms: float  # the whole batch's model step
+    batch_size: int
+
+
+@dataclass(eq=False)
+class _Item:
+    state: Any
+    images: np.ndarray  # (n_cameras, H, W, 3) uint8
+    proprio: np.ndarray  # (proprio_dim,) float32
+    explain: bool
+    future: asyncio.Future
+    enqueued: float  # perf_counter() seconds
+
+
+class DynamicBatcher:
+    """Gathers `submit` calls into `policy.step` calls on a single model thread."""
+
+    def __init__(
+        self,
+        policy,
+        max_batch: int,
+        max_delay_s: float,
+        expected: Callable[[], int] | None = None,
+        on_batch: Callable[[int, float], None] | None = None,
+    ) -> None:
+        """`expected()`: how many episodes might join now; `on_batch(size, seconds)` after each step."""
+        if max_batch < 1:
+            raise ValueError(f"max_batch is {max_batch}, expected >= 1")
+        if max_delay_s < 0:
+            raise ValueError(f"max_delay_s is {max_delay_s}, expected >= 0")
+        self.policy = policy
+        self.max_batch = max_batch
+        self.max_delay_s = max_delay_s
+        self._expected = expected or (lambda: max_batch)
+        self._on_batch = on_batch
+        self._pending: collections.deque[_Item] = collections.deque()
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slotvla-model")
+        self._wake: asyncio.Event | None = None
+        self._task: asyncio.Task | None = None
+
+    def start(self) -> None:
+        """Start the batching loop on the running event loop."""
+        self._wake = asyncio.Event()
+        self._task = asyncio.get_running_loop().create_task(self._loop(), name="slotvla-batcher")
+
+    async def close(self) -> None:
+        """Stop the loop (after the step in progress) and the model thread; pending calls are cancelled."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        while self._pending:
+            self._pending.popleft().future.cancel()
+        self._executor.shutdown(wait=True)
+
+    async def run(self, fn: Callable[..., Any], *args) -> Any:
+        """Run `fn(*args)` on the model thread, between batches (instruction encoding, warm-up)."""
+        return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
+
+    async def submit(self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False) -> StepOutput:
+        """Queue one episode's step and wait for its share of a batched `policy.step`."""
+        if self._task is None or self._wake is None:
+            raise RuntimeError("DynamicBatcher.start() was not called")
+        item = _Item(state, images, proprio, explain, asyncio.get_running_loop().create_future(), time.perf_counter())
+        self._pending.append(item)
+        self._wake.set()
+        return await item.future
+
+    async def _loop(self) -> None:
+        assert self._wake is not None
+        while True:
+            while not self._pending:
+                self._wake.clear()
+                await self._wake.wait()
+            deadline = self._pending[0].enqueued + self.max_delay_s
+            while len(self._pending) < self.max_batch and len(self._pending) < self._expected():
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0:
+                    break
+                self._wake.clear()
+                try:
+                    await asyncio.wait_for(self._wake.wait(), remaining)
+                except TimeoutError:
+                    break
+            batch = [self._pending.popleft() for _ in range(min(self.max_batch, len(self._pending)))]
+            batch = [it for it in batch if not it.future.done()]  # drop calls cancelled while queued
+            if batch:
+                await self._run(batch)
+
+    def _step(self, batch: list[_Item]):
+        """On the model thread: stack the batch and run one policy step -> (StepResult, seconds)."""
+        images = np.stack([it.images for it in batch])  # (B, n_cameras, H, W, 3) uint8
+        proprio = np.stack([it.proprio for it in batch])  # (B, proprio_dim) float32
+        t0 = time.perf_counter()
+        result = self.policy.step([it.state for it in batch], images, proprio, explain=any(it.explain for it in batch))
+        return result, time.perf_counter() - t0
+
+    async def _run(self, batch: list[_Item]) -> None:
+        loop = asyncio.get_running_loop()
+        started = time.perf_counter()
+        try:
+            result, seconds = await loop.run_in_executor(self._executor, self._step, batch)
+        except Exception as exc:
+            if len(batch) == 1:
+                if not batch[0].future.done():
+                    batch[0].future.set_exception(exc)
+                return
+            # One bad row must not fail the others: step each alone, so only the culprit gets the error.
+            for it in batch:
+                await self._run([it])
+            return
+        if self._on_batch is not None:
+            self._on_batch(len(batch), seconds)
+        for i, it in enumerate(batch):
+            if it.future.done():
+                continue
+            explanation = None
+            if it.explain and result.explanations is not None:
+                explanation = result.explanations[i]
+            it.future.set_result(
+                StepOutput(
+                    action=result.actions[i],
+                    state=result.states[i],
+                    explanation=explanation,
+                    language_tokens=int(result.language_tokens[i]),
+                    queue_ms=(started - it.enqueued) * 1e3,
+                    inference_ms=seconds * 1e3,
+                    batch_size=len(batch),
+                )
+            )

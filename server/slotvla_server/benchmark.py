@@ -1,0 +1,334 @@
+"""The serving benchmark behind `slotvla bench`: gRPC against in-process, same checkpoint, same batches.
+
+1. E synthetic episodes of K steps each run concurrently against a live server through
+   `slotvla_client` (one thread per episode, as E robots or E evaluator workers would), after a short
+   warm-up round. Each answer carries the size of the model step it was batched into.
+2. The same checkpoint is then stepped in this process, with no gRPC, at exactly the batch sizes the
+   server used: that is the ceiling serving can reach, and `serving_efficiency` is the ratio.
+3. One episode in-process at batch 1 gives the latency floor (`inprocess_latency_ms_p50`).
+
+Optionally, N idle episodes are opened (one step each) to measure the server's resident memory
+growth, which needs the server's pid (known when this module started the server itself).
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from slotvla_client import PolicyClient
+
+INSTRUCTION = "put the black bowl on the plate"
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What to run; `target=None` starts a local `slotvla serve` on a free port."""
+
+    checkpoint: str
+    episodes: int = 32
+    steps: int = 200
+    target: str | None = None
+    token: str | None = None
+    tls_ca: str | None = None
+    encoding: str = "raw"
+    warmup_steps: int = 5
+    max_batch: int | None = None  # for the server this starts; None: its default
+    max_delay_ms: float | None = None
+    idle_episodes: int = 0
+    server_pid: int | None = None
+    inprocess: bool = True
+    frames: int = 8  # distinct synthetic frames per episode, cycled
+
+    def __post_init__(self):
+        for name in ("episodes", "steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} is {getattr(self, name)}, expected >= 1")
+        if self.idle_episodes < 0:
+            raise ValueError(f"idle_episodes is {self.idle_episodes}, expected >= 0")
+
+
+def percentiles(values_ms, qs=(50, 90, 99)) -> dict[str, float]:
+    """{"p50": ..., "p90": ..., "p99": ..., "mean": ...} of a list of milliseconds."""
+    arr = np.asarray(values_ms, dtype=np.float64)
+    out = {f"p{q}": round(float(np.percentile(arr, q)), 3) for q in qs}
+    out["mean"] = round(float(arr.mean()), 3)
+    return out
+
+
+class LocalServer:
+    """`slotvla serve` in a child process on free ports; stopped with SIGTERM (a graceful drain)."""
+
+    def __init__(self, checkpoint: str, extra_args: list[str]) -> None:
+        self._dir = tempfile.TemporaryDirectory(prefix="slotvla-bench-")
+        self.ready_file = Path(self._dir.name) / "ready.json"
+        self.log_path = Path(self._dir.name) / "server.log"
+        cmd = [
+            sys.executable,
+            "-m",
+            "slotvla.cli",
+            "serve",
+            "--checkpoint",
+            checkpoint,
+            "--host",
+            "127.0.0.1",
+            "--port",
+            "0",
+            "--metrics-port",
+            "0",
+            "--ready-file",
+            str(self.ready_file),
+            *extra_args,
+        ]
+        self._log = open(self.log_path, "w")  # noqa: SIM115  (closed in stop())
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT)
+        self.port = self.metrics_port = self.pid = None
+
+    def wait_ready(self, timeout_s: float = 180.0) -> LocalServer:
+        """Block until the server wrote its ready file (it is SERVING then)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.ready_file.exists():
+            if self.proc.poll() is not None:
+                raise RuntimeError(
+                    f"slotvla serve exited with {self.proc.returncode}:\n{self.log_path.read_text()[-3000:]}"
+                )
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"slotvla serve not ready after {timeout_s} s; log: {self.log_path}")
+            time.sleep(0.1)
+        info = json.loads(self.ready_file.read_text())
+        self.port, self.metrics_port, self.pid = info["port"], info["metrics_port"], info["pid"]
+        return self
+
+    @property
+    def target(self) -> str:
+        return f"127.0.0.1:{self.port}"
+
+    def stop(self) -> None:
+        """SIGTERM and wait (kill after 60 s)."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        self._dir.cleanup()
+
+
+def _synthetic(info, episodes: int, frames: int, seed: int = 0):
+    """Per episode: a few random upright frames per camera and proprio vectors, cycled over steps."""
+    rng = np.random.default_rng(seed)
+    size = info.image_size
+    obs = []
+    for _ in range(episodes):
+        imgs = [
+            {cam: rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for cam in info.cameras} for _ in range(frames)
+        ]
+        prop = rng.normal(0, 0.1, (frames, info.proprio_dim)).astype(np.float32)
+        obs.append((imgs, prop))
+    return obs
+
+
+def _grpc_round(client: PolicyClient, obs, steps: int, encoding: str, seed0: int):
+    """All episodes concurrently, one thread each -> (wall seconds, per-call records)."""
+    barrier = threading.Barrier(len(obs) + 1)
+    records: list[list[tuple[float, int, float, float]]] = [[] for _ in obs]
+    errors: list[BaseException] = []
+
+    def episode(i: int) -> None:
+        imgs, prop = obs[i]
+        try:
+            with client.start_episode(INSTRUCTION, seed=seed0 + i) as ep:
+                barrier.wait()
+                for k in range(steps):
+                    r = ep.act(imgs[k % len(imgs)], prop[k % len(prop)], encoding=encoding)
+                    records[i].append((r.round_trip_ms, r.batch_size, r.queue_ms, r.inference_ms))
+        except BaseException as exc:
+            errors.append(exc)
+            barrier.abort()
+
+    threads = [threading.Thread(target=episode, args=(i,), daemon=True) for i in range(len(obs))]
+    for t in threads:
+        t.start()
+    barrier.wait()
+    t0 = time.perf_counter()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
+    if errors:
+        raise errors[0]
+    return wall, [r for per in records for r in per]
+
+
+def _batches_used(batch_sizes: list[int]) -> list[int]:
+    """Model-step sizes from per-call sizes: n calls answered at size b are n / b steps of size b."""
+    counts = collections.Counter(batch_sizes)
+    out = []
+    for b, n in sorted(counts.items()):
+        out += [b] * max(1, round(n / b))
+    return out
+
+
+def _inprocess(policy, obs, batches: list[int], single_steps: int):
+    """(throughput over `batches` in steps/s, batch-1 latencies in ms) for the same checkpoint."""
+    spec = policy.spec
+    states = [policy.new_episode(INSTRUCTION, i) for i in range(len(obs))]
+    cams = list(spec.cameras)
+
+    def batch_inputs(idx: list[int], k: int):
+        images = np.stack([np.stack([obs[i][0][k % len(obs[i][0])][c] for c in cams]) for i in idx])
+        proprio = np.stack([obs[i][1][k % len(obs[i][1])] for i in idx])
+        return images, proprio  # (b, n_cameras, H, W, 3) uint8, (b, proprio_dim) float32
+
+    # warm-up at each size used
+    for b in sorted(set(batches)):
+        idx = list(range(min(b, len(obs))))
+        images, proprio = batch_inputs(idx, 0)
+        policy.step([states[i] for i in idx], images, proprio)
+
+    rr, total, busy = 0, 0, 0.0
+    for k, b in enumerate(batches):
+        idx = [(rr + j) % len(obs) for j in range(b)]
+        rr = (rr + b) % len(obs)
+        # Inputs are assembled outside the timed region: the server also decodes them per call,
+        # before the batch forms.
+        images, proprio = batch_inputs(idx, k)
+        t0 = time.perf_counter()
+        result = policy.step([states[i] for i in idx], images, proprio)
+        busy += time.perf_counter() - t0
+        for j, i in enumerate(idx):
+            states[i] = result.states[j]
+        total += b
+    throughput = total / busy
+
+    state = policy.new_episode(INSTRUCTION, 0)
+    lat = []
+    for k in range(single_steps):
+        images, proprio = batch_inputs([0], k)
+        t0 = time.perf_counter()
+        state = policy.step([state], images, proprio).states[0]
+        lat.append((time.perf_counter() - t0) * 1e3)
+    return throughput, lat
+
+
+def _idle_memory(client: PolicyClient, info, pid: int, n: int) -> dict:
+    """Server RSS before and after opening `n` episodes that each take one step and then idle."""
+    import psutil
+
+    proc = psutil.Process(pid)
+    obs = _synthetic(info, 1, 1, seed=1)[0]
+    rss0 = proc.memory_info().rss
+    eps = []
+    for i in range(n):
+        ep = client.start_episode(INSTRUCTION, seed=i)
+        ep.act(obs[0][0], obs[1][0])
+        eps.append(ep)
+    time.sleep(0.5)
+    rss1 = proc.memory_info().rss
+    for ep in eps:
+        ep.end()
+    return {
+        "idle_episodes": n,
+        "rss_before_mb": round(rss0 / 2**20, 1),
+        "rss_after_mb": round(rss1 / 2**20, 1),
+        "rss_delta_mb": round((rss1 - rss0) / 2**20, 1),
+        "rss_per_episode_kb": round((rss1 - rss0) / n / 1024, 1),
+    }
+
+
+def run_bench(cfg: BenchConfig, log=print) -> dict:
+    """Run the whole benchmark -> the JSON object `slotvla bench --json` prints."""
+    import psutil
+
+    load_before = round(psutil.cpu_percent(interval=1.0), 1)
+    server = None
+    target, pid = cfg.target, cfg.server_pid
+    if target is None:
+        extra = []
+        if cfg.max_batch is not None:
+            extra += ["--max-batch", str(cfg.max_batch)]
+        if cfg.max_delay_ms is not None:
+            extra += ["--max-delay-ms", str(cfg.max_delay_ms)]
+        extra += ["--max-episodes", str(max(4096, cfg.episodes + cfg.idle_episodes + 16))]
+        log(f"starting slotvla serve on {cfg.checkpoint} ...")
+        server = LocalServer(cfg.checkpoint, extra).wait_ready()
+        target, pid = server.target, server.pid
+    try:
+        client = PolicyClient(target, token=cfg.token, tls=cfg.tls_ca, timeout_s=120.0)
+        client.wait_until_ready(60.0)
+        info = client.model_info()
+        obs = _synthetic(info, cfg.episodes, cfg.frames)
+        if cfg.warmup_steps:
+            log(f"warm-up: {cfg.episodes} episodes x {cfg.warmup_steps} steps")
+            _grpc_round(client, obs, cfg.warmup_steps, cfg.encoding, seed0=10_000)
+        log(f"gRPC: {cfg.episodes} episodes x {cfg.steps} steps against {target}")
+        cpu0 = psutil.cpu_times()
+        wall, records = _grpc_round(client, obs, cfg.steps, cfg.encoding, seed0=0)
+        cpu1 = psutil.cpu_times()
+        rtt = [r[0] for r in records]
+        sizes = [r[1] for r in records]
+        total = len(records)
+        result: dict = {
+            "episodes": cfg.episodes,
+            "steps": cfg.steps,
+            "total_steps": total,
+            "target": target if cfg.target else "local (started by bench)",
+            "encoding": cfg.encoding,
+            "latency_ms": percentiles(rtt),
+            "queue_ms": percentiles([r[2] for r in records]),
+            "inference_ms": percentiles([r[3] for r in records]),
+            "throughput_steps_per_s": round(total / wall, 2),
+            "mean_batch_size": round(float(np.mean(sizes)), 2),
+            "model_steps": len(_batches_used(sizes)),
+            "visual_tokens_per_step": int(info.visual_tokens_per_step),
+            "gmacs_per_step": float(info.gmacs_per_step),
+            "gflops_per_step": float(info.gflops_per_step),
+            "variant": info.variant,
+            "preset": info.preset,
+            "checkpoint_digest": info.checkpoint_digest,
+            "server_max_batch": int(info.max_batch),
+            "server_device": info.device,
+            "cpu_busy_percent_before": load_before,
+            "cpu_busy_percent_during_grpc": round(
+                100.0 * (1 - (cpu1.idle - cpu0.idle) / max(1e-9, sum(cpu1) - sum(cpu0))), 1
+            ),
+            "cpu_count": os.cpu_count(),
+        }
+        if cfg.inprocess:
+            from slotvla.policy import SlotVLAPolicy
+
+            log("in-process: the same checkpoint at the batch sizes the server used")
+            policy = SlotVLAPolicy.from_checkpoint(cfg.checkpoint)
+            if policy.spec.checkpoint_digest != info.checkpoint_digest:
+                log(f"warning: the server serves {info.checkpoint_digest}, not {policy.spec.checkpoint_digest}")
+            inproc, lat1 = _inprocess(policy, obs, _batches_used(sizes), single_steps=min(cfg.steps, 100))
+            p50_1 = float(np.percentile(lat1, 50))
+            result.update(
+                inprocess_throughput_steps_per_s=round(inproc, 2),
+                serving_efficiency=round(result["throughput_steps_per_s"] / inproc, 3),
+                inprocess_latency_ms_p50=round(p50_1, 3),
+                # meaningful with --episodes 1: what gRPC, decoding and the batcher add to one step
+                grpc_minus_inprocess_p50_ms=round(result["latency_ms"]["p50"] - p50_1, 3),
+            )
+        if cfg.idle_episodes:
+            if pid is None:
+                raise ValueError(
+                    "idle_episodes needs the server's pid: omit --target (bench starts it) or give --server-pid"
+                )
+            log(f"memory: {cfg.idle_episodes} idle episodes")
+            result["idle_memory"] = _idle_memory(client, info, pid, cfg.idle_episodes)
+        client.close()
+        return result
+    finally:
+        if server is not None:
+            server.stop()

@@ -1,0 +1,1 @@
+"""`slotvla serve` and `slotvla bench` (registered in slotvla/cli.py); standard library at top level."""

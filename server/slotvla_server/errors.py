@@ -1,0 +1,89 @@
+"""The server's failures and the one function that maps any exception to a gRPC status.
+
+Handlers raise these (or let `ValueError` from the policy through); `status_of` turns each into a
+code and a message for the client. Anything unexpected becomes INTERNAL with a reference number, and
+its traceback goes to the server log only.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+
+import grpc
+
+log = logging.getLogger("slotvla_server")
+
+
+class ServingError(Exception):
+    """A failure the client caused or must react to; `code` is the gRPC status it maps to."""
+
+    code = grpc.StatusCode.INTERNAL
+
+
+class InvalidArgument(ServingError):
+    """A field has the wrong shape, encoding, size or value."""
+
+    code = grpc.StatusCode.INVALID_ARGUMENT
+
+
+class EpisodeNotFound(ServingError):
+    """The episode id is unknown, was ended, or expired after the idle TTL."""
+
+    code = grpc.StatusCode.NOT_FOUND
+
+
+class EpisodeExists(ServingError):
+    """StartEpisode named an id that a different episode already uses."""
+
+    code = grpc.StatusCode.ALREADY_EXISTS
+
+
+class StepOutOfOrder(ServingError):
+    """Act for a step other than the next one (or a retry of the one just answered)."""
+
+    code = grpc.StatusCode.FAILED_PRECONDITION
+
+
+class EpisodeBusy(ServingError):
+    """A second Act for an episode while one is in flight."""
+
+    code = grpc.StatusCode.FAILED_PRECONDITION
+
+
+class EpisodeLimit(ServingError):
+    """The server holds as many live episodes as it may."""
+
+    code = grpc.StatusCode.RESOURCE_EXHAUSTED
+
+
+class MessageTooLarge(ServingError):
+    """A request above the server's max_message_bytes."""
+
+    code = grpc.StatusCode.RESOURCE_EXHAUSTED
+
+
+class Unauthenticated(ServingError):
+    """Missing or wrong bearer token."""
+
+    code = grpc.StatusCode.UNAUTHENTICATED
+
+
+class Draining(ServingError):
+    """The server is shutting down and takes no new calls."""
+
+    code = grpc.StatusCode.UNAVAILABLE
+
+
+_incident = itertools.count(1)
+
+
+def status_of(exc: BaseException, method: str = "") -> tuple[grpc.StatusCode, str]:
+    """(code, message) for the client. ValueError (the policy's shape checks) is INVALID_ARGUMENT."""
+    if isinstance(exc, ServingError):
+        return exc.code, str(exc)
+    if isinstance(exc, ValueError):
+        return grpc.StatusCode.INVALID_ARGUMENT, str(exc)
+    ref = next(_incident)
+    log.error("internal error #%d in %s", ref, method or "a call", exc_info=exc)
+    return grpc.StatusCode.INTERNAL, f"internal server error #{ref} (details are in the server log)"

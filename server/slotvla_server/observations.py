@@ -1,0 +1,110 @@
+"""`Observation` messages -> the arrays `SlotVLAPolicy.step` takes, checked field by field.
+
+Every check happens here, per request, before batching: a bad request must fail alone with a message
+that names the field, never inside a model step that other episodes share.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from slotvla_client._proto import policy_pb2 as pb
+
+from .errors import InvalidArgument
+
+_ENCODING_NAMES = {pb.Image.RAW_RGB8: "RAW_RGB8", pb.Image.PNG: "PNG", pb.Image.JPEG: "JPEG"}
+_PIL_FORMAT = {pb.Image.PNG: "PNG", pb.Image.JPEG: "JPEG"}
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """What the model expects of one step's observation (from its PolicySpec)."""
+
+    cameras: tuple[str, ...]
+    image_size: int
+    proprio_dim: int
+
+
+def _decode_compressed(img: pb.Image, size: int) -> np.ndarray:
+    """PNG or JPEG bytes -> (H, W, 3) uint8, checking the header before decoding any pixels."""
+    from PIL import Image as PILImage
+
+    name = f"observation.images[{img.camera!r}]"
+    fmt = _PIL_FORMAT[img.encoding]
+    try:
+        pil = PILImage.open(io.BytesIO(img.data), formats=[fmt])
+    except Exception as exc:  # PIL raises several types for garbage; all mean "not a valid file"
+        raise InvalidArgument(f"{name}.data is not a decodable {fmt} file ({exc})") from None
+    width, height = pil.size
+    if (height, width) != (size, size):  # checked before .load(): no decompression bomb gets decoded
+        raise InvalidArgument(f"{name} is {height}x{width}, the model expects {size}x{size} RGB")
+    if (img.height and img.height != height) or (img.width and img.width != width):
+        raise InvalidArgument(
+            f"{name}.height/width say {img.height}x{img.width} but the {fmt} file is {height}x{width}"
+        )
+    if pil.mode != "RGB":
+        bands = len(pil.getbands())
+        raise InvalidArgument(f"{name} is {fmt} mode {pil.mode} ({bands} channels), the model expects 3-channel RGB")
+    try:
+        return np.asarray(pil.convert("RGB"), dtype=np.uint8)
+    except Exception as exc:  # truncated or corrupt pixel data after a valid header
+        raise InvalidArgument(f"{name}.data is not a decodable {fmt} file ({exc})") from None
+
+
+def _decode_raw(img: pb.Image, size: int) -> np.ndarray:
+    """RAW_RGB8 bytes -> (H, W, 3) uint8 view of the message's buffer."""
+    name = f"observation.images[{img.camera!r}]"
+    if (img.height, img.width) != (size, size):
+        raise InvalidArgument(f"{name} is {img.height}x{img.width}, the model expects {size}x{size} RGB")
+    pixels = size * size
+    if len(img.data) != pixels * 3:
+        if len(img.data) % pixels == 0:
+            channels = len(img.data) // pixels
+            raise InvalidArgument(f"{name} has {channels} channels, the model expects 3 (RAW_RGB8)")
+        raise InvalidArgument(
+            f"{name}.data has {len(img.data)} bytes, expected {pixels * 3} ({size}x{size}x3 RAW_RGB8)"
+        )
+    return np.frombuffer(img.data, dtype=np.uint8).reshape(size, size, 3)
+
+
+def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.ndarray, np.ndarray]:
+    """-> images (n_cameras, H, W, 3) uint8 in spec.cameras order, proprio (proprio_dim,) float32."""
+    by_camera: dict[str, pb.Image] = {}
+    for img in obs.images:
+        if img.camera not in spec.cameras:
+            raise InvalidArgument(
+                f"observation.images has camera {img.camera!r}, the model expects {list(spec.cameras)}"
+            )
+        if img.camera in by_camera:
+            raise InvalidArgument(f"observation.images has camera {img.camera!r} twice, expected it once")
+        by_camera[img.camera] = img
+    missing = [c for c in spec.cameras if c not in by_camera]
+    if missing:
+        raise InvalidArgument(f"observation.images lacks camera(s) {missing}, the model expects {list(spec.cameras)}")
+
+    frames = []
+    for cam in spec.cameras:
+        img = by_camera[cam]
+        if img.encoding == pb.Image.RAW_RGB8:
+            frames.append(_decode_raw(img, spec.image_size))
+        elif img.encoding in _PIL_FORMAT:
+            frames.append(_decode_compressed(img, spec.image_size))
+        else:
+            raise InvalidArgument(
+                f"observation.images[{cam!r}].encoding is {img.encoding}, expected one of "
+                f"{sorted(_ENCODING_NAMES.values())}"
+            )
+    images = np.stack(frames)  # (n_cameras, H, W, 3) uint8
+
+    if len(obs.proprio) != spec.proprio_dim:
+        raise InvalidArgument(
+            f"observation.proprio has {len(obs.proprio)} values, the model expects {spec.proprio_dim}"
+        )
+    proprio = np.asarray(obs.proprio, dtype=np.float32)  # (proprio_dim,)
+    if not np.isfinite(proprio).all():
+        bad = [i for i, v in enumerate(obs.proprio) if not math.isfinite(v)]
+        raise InvalidArgument(f"observation.proprio has non-finite values (NaN or inf) at index {bad}")
+    return images, proprio
