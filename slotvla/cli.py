@@ -15,6 +15,8 @@ import sys
 COMMANDS: dict[str, str] = {
     "init": "slotvla.commands.init",
     "info": "slotvla.commands.info",
+    "serve": "slotvla_server.commands.serve",
+    "bench": "slotvla_server.commands.bench",
     "train": "slotvla.train.command",
     "eval": "slotvla_eval.command",
     "eval-bench": "slotvla_eval.bench_command",
