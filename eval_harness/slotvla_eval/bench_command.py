@@ -6,7 +6,6 @@ import argparse
 import contextlib
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -31,43 +30,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the JSON object into FILE instead of stdout")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextlib.contextmanager
 def _server(checkpoint: str):
-    """`slotvla serve` in a child process, yielding its HOST:PORT once it answers GetModelInfo."""
-    from slotvla_client import PolicyClient
+    """`slotvla serve` in a child process on a free port, yielding its HOST:PORT once it is serving."""
+    import tempfile
 
-    port = _free_port()
-    cmd = [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", checkpoint, "--port", str(port),
-           "--metrics-port", str(_free_port())]
-    proc = subprocess.Popen(cmd, stdout=sys.stderr, stderr=sys.stderr)
-    target = f"127.0.0.1:{port}"
-    try:
-        give_up = time.monotonic() + 180
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"`{' '.join(cmd)}` exited with code {proc.returncode}")
-            try:
-                client = PolicyClient(target, timeout_s=2.0)
-                client.model_info()
-                client.close()
-                break
-            except Exception:
-                if time.monotonic() > give_up:
-                    raise RuntimeError(f"server on {target} did not answer within 180 s") from None
-                time.sleep(1.0)
-        yield target
-    finally:
-        proc.terminate()
+    with tempfile.TemporaryDirectory(prefix="slotvla-bench-") as d:
+        ready = os.path.join(d, "ready.json")
+        cmd = [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", checkpoint, "--port", "0",
+               "--metrics-port", "-1", "--ready-file", ready]
+        proc = subprocess.Popen(cmd, stdout=sys.stderr, stderr=sys.stderr)
         try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+            give_up = time.monotonic() + 180
+            while not os.path.exists(ready):
+                if proc.poll() is not None:
+                    raise RuntimeError(f"`{' '.join(cmd)}` exited with code {proc.returncode}")
+                if time.monotonic() > give_up:
+                    raise RuntimeError("the server did not start serving within 180 s")
+                time.sleep(0.5)
+            with open(ready) as f:
+                port = json.load(f)["port"]
+            yield f"127.0.0.1:{port}"
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=40)
+            except subprocess.TimeoutExpired:
+                proc.kill()
 
 
 def _report(result: dict) -> str:

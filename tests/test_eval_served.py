@@ -1,0 +1,88 @@
+"""The evaluator against a live `slotvla serve` (fresh tiny ORC checkpoint): tokens and latency are
+reported, and an episode whose server went away mid-episode is restarted from its initial state."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+from slotvla_eval.backends import ThreadWorker
+from slotvla_eval.config import EvalConfig, PolicyConfig, WorkerConfig
+from slotvla_eval.results import read_jsonl
+from slotvla_eval.runner import run_eval
+from slotvla_eval.worker import default_env_factory
+
+pytestmark = pytest.mark.sim
+
+
+class _Server:
+    """`slotvla serve` in a child process; `restart()` kills it and starts a new one on the same port."""
+
+    def __init__(self, checkpoint, folder):
+        self.checkpoint, self.folder, self.port, self.proc = checkpoint, folder, 0, None
+
+    def start(self):
+        ready = self.folder / f"ready-{time.monotonic_ns()}.json"
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", str(self.checkpoint),
+             "--port", str(self.port), "--metrics-port", "-1", "--ready-file", str(ready), "--no-warmup"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        give_up = time.monotonic() + 180
+        while not ready.exists():
+            assert self.proc.poll() is None and time.monotonic() < give_up, "server did not start"
+            time.sleep(0.2)
+        self.port = json.loads(ready.read_text())["port"]
+
+    def stop(self):
+        self.proc.kill()  # as a crash would: no draining, every session is lost
+        self.proc.wait()
+
+    def restart(self):
+        self.stop()
+        self.start()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    d = tmp_path_factory.mktemp("served")
+    subprocess.run([sys.executable, "-m", "slotvla.cli", "init", "--variant", "orc", "--preset", "tiny",
+                    "--out", str(d / "ckpt")], check=True, capture_output=True, timeout=300)
+    srv = _Server(d / "ckpt", d)
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+class _RestartingEnv:
+    """A real env that restarts the server once, synchronously, at its `at`-th step."""
+
+    def __init__(self, env, at, server):
+        self.env, self.at, self.server, self.n = env, at, server, 0
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, action):
+        self.n += 1
+        if self.n == self.at:
+            self.server.restart()
+        return self.env.step(action)
+
+
+def test_lost_server_session_restarts_the_episode(server, tmp_path):
+    factory = lambda task, cams, size: _RestartingEnv(default_env_factory(task, cams, size), 15, server)  # noqa: E731
+    policy = PolicyConfig(kind="served", target=f"127.0.0.1:{server.port}", deadline_s=20.0)
+    worker = WorkerConfig(policy=policy, inflight=1, max_policy_steps=12)
+    cfg = EvalConfig(suite="libero_goal", tasks="1", trials=1, workers=1, out=str(tmp_path), worker=worker,
+                     progress=False)
+    summary = run_eval(cfg, make_worker=lambda wid: ThreadWorker(worker, wid, factory), write_plots_files=False)
+    (r,) = read_jsonl(tmp_path / "episodes.jsonl")
+    # 10 settle + 5 policy steps, server lost, then a whole episode again from the initial state.
+    assert r["error"] is None and r["restarted"] == 1
+    assert r["steps"] == 12 and r["env_steps"] == 15 + 10 + 12
+    assert r["visual_tokens_per_step"] > 0 and r["policy_latency_ms"]["p50"] > 0
+    assert summary["overall"]["restarted"] == 1 and summary["overall"]["errors"] == 0
+    assert summary["policy"]["variant"] == "orc" and summary["policy"]["cameras"]
