@@ -15,6 +15,8 @@ import sys
 COMMANDS: dict[str, str] = {
     "init": "slotvla.commands.init",
     "info": "slotvla.commands.info",
+    "demos": "slotvla.commands.demos",
+    "annotate": "slotvla.commands.annotate",
     "serve": "slotvla_server.commands.serve",
     "bench": "slotvla_server.commands.bench",
     "train": "slotvla.train.command",

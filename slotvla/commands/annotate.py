@@ -1,0 +1,79 @@
+"""`slotvla annotate`: LIBERO+ annotations (boxes, masks, ids, depth, relevance) from LIBERO-layout demos."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+HELP = "replay LIBERO-layout demos into LIBERO+ files: RGB, depth, instance masks, boxes, relevance"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--demos", required=True, help="folder of */*_demo.hdf5 files, or one such file")
+    p.add_argument("--out", required=True, help="output folder: OUT/SUITE/TASK.hdf5")
+    p.add_argument("--suite", action="append", help="only these suites (repeatable; default all found)")
+    p.add_argument("--per-task", type=int, default=10, help="demos annotated per task (the first ones)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (spawn), one task file each")
+    p.add_argument("--camera", default="agentview")
+    p.add_argument("--image-size", type=int, default=128)
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="print the summary as one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    from slotvla.data.annotate import AnnotateJob, _init_worker, run_job
+
+    root = Path(args.demos)
+    files = [root] if root.is_file() else sorted(root.glob("*/*_demo.hdf5"))
+    if args.suite:
+        files = [f for f in files if f.parent.name in args.suite]
+    if not files:
+        print(f"--demos {args.demos}: no */*_demo.hdf5 files found", file=sys.stderr)
+        return 2
+    jobs = [AnnotateJob(str(f), args.out, args.per_task, args.camera, args.image_size) for f in files]
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    bar = tqdm(total=len(jobs) * args.per_task, desc="annotate", unit="demo", file=sys.stderr)
+    frames = 0
+    start = time.perf_counter()
+    with ctx.Pool(max(1, args.workers), initializer=_init_worker, initargs=(queue,)) as pool:
+        pending = pool.map_async(run_job, jobs, chunksize=1)
+        while True:
+            while not queue.empty():
+                kind, name, value = queue.get()
+                if kind == "demo":
+                    frames += value
+                    bar.update(1)
+                bar.set_postfix_str(f"{frames} frames, {name[:30]}")
+            if pending.ready():
+                break
+            time.sleep(0.2)
+        results = pending.get()
+    bar.close()
+    wall = time.perf_counter() - start
+    new_frames = sum(r["frames"] for r in results)
+    summary = {
+        "out": args.out,
+        "workers": args.workers,
+        "demos": sum(r["demos"] for r in results),
+        "frames": new_frames,
+        "wall_s": round(wall, 1),
+        "frames_per_s": round(new_frames / wall, 2) if new_frames else 0.0,
+        "tasks": results,
+    }
+    if args.json:
+        text = json.dumps(summary)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n")
+    else:
+        print(f"{summary['demos']} demos, {new_frames} frames in {wall:.0f} s "
+              f"({summary['frames_per_s']} frames/s, {args.workers} workers)")
+    return 0

@@ -1,0 +1,87 @@
+"""`slotvla demos`: scripted-expert demonstrations in LIBERO's HDF5 layout, parallel and resumable."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+HELP = "scripted-expert demonstrations (LIBERO HDF5 layout), one worker per task, resumable"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--suite", action="append", required=True, help="LIBERO suite (repeatable)")
+    p.add_argument("--tasks", default="all", help="'all' or table numbers like 1,3-5 (alphabetical order)")
+    p.add_argument("--per-task", type=int, default=20, help="successful demos wanted per task")
+    p.add_argument("--max-tries", type=int, default=50, help="initial states tried at most per task")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (spawn)")
+    p.add_argument("--out", required=True, help="output folder: OUT/SUITE/TASK_demo.hdf5")
+    p.add_argument("--first", type=int, default=20, help="success rate is measured over states 0..FIRST-1")
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="print the summary as one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    from slotvla.data.demos import DemoJob, _init_worker, run_job, success_table, write_table
+    from slotvla.libero.env import parse_task_list
+
+    jobs = [
+        DemoJob(args.out, suite, t.task_id, args.per_task, args.max_tries)
+        for suite in args.suite
+        for t in parse_task_list(suite, args.tasks)
+    ]
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    bar = tqdm(total=len(jobs) * args.per_task, desc="demos", unit="demo", file=sys.stderr)
+    counted: dict[str, int] = {}
+    results = []
+    start = time.perf_counter()
+    with ctx.Pool(max(1, args.workers), initializer=_init_worker, initargs=(queue,)) as pool:
+        pending = pool.map_async(run_job, jobs, chunksize=1)
+        while True:
+            while not queue.empty():
+                kind, name, value = queue.get()
+                if kind == "try" and value:
+                    counted[name] = counted.get(name, 0) + 1
+                    bar.update(1)
+                elif kind in ("skip", "end"):  # a finished task frees the rest of its share
+                    bar.update(max(0, args.per_task - counted.get(name, 0)))
+                    counted[name] = args.per_task
+                bar.set_postfix_str(name[:40])
+            if pending.ready():
+                break
+            time.sleep(0.2)
+        results = pending.get()
+    bar.close()
+    wall = time.perf_counter() - start
+    rows = success_table(args.out, args.first)
+    write_table(rows, Path(args.out) / "expert_success.json")
+    new = sum(r["new_demos"] for r in results)
+    summary = {
+        "out": args.out,
+        "workers": args.workers,
+        "new_demos": new,
+        "new_tries": sum(r["new_tries"] for r in results),
+        "wall_s": round(wall, 1),
+        "demos_per_hour": round(new / wall * 3600, 1) if new else 0.0,
+        "unsupported": {r["task"]: r["unsupported"] for r in results if "unsupported" in r},
+        "tasks": rows,
+    }
+    if args.json:
+        text = json.dumps(summary)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n")
+    else:
+        for r in rows:
+            rate = "-" if r["rate"] is None else f"{100 * r['rate']:.0f}%"
+            head = f"{r['suite']:>15} {r['task'][:70]:<70}"
+            print(f"{head} {r['succeeded']:>3}/{r['tried']:<3} {rate:>5}  demos {r['demos']}")
+        print(f"{new} new demos in {wall:.0f} s ({summary['demos_per_hour']} demos/hour, {args.workers} workers)")
+    return 0

@@ -1,0 +1,1 @@
+"""LIBERO+ data: scripted demonstrations, their annotation, the training dataset and its statistics."""

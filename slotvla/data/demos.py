@@ -1,0 +1,113 @@
+"""Scripted demonstrations for many tasks at once: one spawn worker per task file, resumable.
+
+Each worker owns one task's HDF5 file (no two processes write one file) and tries the suite's
+initial states in order, 0, 1, 2, ..., until it has `per_task` successful demos or runs out of
+states. Every try is recorded, so a re-run skips what is done and the expert's success rate over the
+first initial states can be read back from the files (`success_table`).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from slotvla.data import demo_file
+
+# Only the arguments of make_env that change the physics; replay builds the same env from these.
+ENV_KWARGS: dict = {"controller": "OSC_POSE", "control_freq": 20}
+
+
+@dataclass(frozen=True)
+class DemoJob:
+    """One task's share of a `slotvla demos` run."""
+
+    out: str
+    suite: str
+    task_id: int
+    per_task: int
+    max_tries: int  # initial states tried at most (the suites have 50)
+
+
+_queue = None  # progress events from this worker to the parent (set by the pool initializer)
+
+
+def _init_worker(queue) -> None:
+    global _queue
+    _queue = queue
+
+
+def _emit(event: tuple) -> None:
+    if _queue is not None:
+        _queue.put(event)
+
+
+def run_job(job: DemoJob) -> dict:
+    """Fill one task's demo file; returns counts for the summary. Runs inside a worker process."""
+    from slotvla.data.rollout import run_episode
+    from slotvla.libero.env import initial_states, make_env, suite_tasks
+    from slotvla.libero.expert import ScriptedExpert, UnsupportedTask
+
+    task = suite_tasks(job.suite)[job.task_id]
+    path = demo_file.demo_path(job.out, job.suite, task.name)
+    done = demo_file.tries(path)
+    states = initial_states(task)
+    todo = [i for i in range(min(job.max_tries, len(states))) if i not in done]
+    successes = sum(ok for ok, _ in done.values())
+    result = {"task": task.name, "suite": job.suite, "new_tries": 0, "new_demos": 0, "seconds": 0.0}
+    if successes >= job.per_task or not todo:
+        _emit(("skip", task.name, job.per_task))
+        return result
+    env = make_env(task, cameras=())
+    try:
+        expert = ScriptedExpert.for_task(task, env)
+    except UnsupportedTask as e:
+        env.close()
+        _emit(("skip", task.name, job.per_task))
+        return result | {"unsupported": str(e)}
+    demo_file.init_file(path, task, ENV_KWARGS)
+    start = time.perf_counter()
+    for i in todo:
+        if successes >= job.per_task:
+            break
+        try:
+            episode = run_episode(env, expert, task, states[i], i)
+        except UnsupportedTask as e:  # a plan step (e.g. a drawer) the expert cannot script yet
+            result["unsupported"] = str(e)
+            break
+        demo_file.append_episode(path, episode)
+        successes += episode.success
+        result["new_tries"] += 1
+        result["new_demos"] += int(episode.success)
+        _emit(("try", task.name, bool(episode.success)))
+    result["seconds"] = time.perf_counter() - start
+    env.close()
+    _emit(("end", task.name, job.per_task))
+    return result
+
+
+def success_table(root: str | Path, first: int = 20) -> list[dict]:
+    """Per task file under root: the expert's success over initial states 0..first-1, and demo counts."""
+    rows = []
+    for path in sorted(Path(root).glob("*/*_demo.hdf5")):
+        record = demo_file.tries(path)
+        head = {i: v for i, v in record.items() if i < first}
+        ok = [v for v in head.values() if v[0]]
+        rows.append(
+            {
+                "suite": path.parent.name,
+                "task": path.name.removesuffix("_demo.hdf5"),
+                "tried": len(head),
+                "succeeded": len(ok),
+                "rate": (len(ok) / len(head)) if head else None,
+                "mean_steps": (sum(s for _, s in ok) / len(ok)) if ok else None,
+                "demos": sum(v[0] for v in record.values()),
+            }
+        )
+    return rows
+
+
+def write_table(rows: list[dict], path: Path) -> None:
+    """The success table as JSON, for the README and for later sessions."""
+    path.write_text(json.dumps(rows, indent=1) + "\n")

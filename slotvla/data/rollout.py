@@ -1,0 +1,78 @@
+"""One scripted episode in a LIBERO env, recorded as LIBERO's demonstrations record it (numpy only)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from slotvla.libero.protocol import DUMMY_ACTION, MAX_POLICY_STEPS, SETTLE_STEPS
+
+
+@dataclass
+class Episode:
+    """What one rollout leaves behind; states[t] is the simulator state before actions[t]."""
+
+    init_index: int
+    success: bool
+    states: np.ndarray  # (T, state_dim) float64, env.sim.get_state().flatten()
+    actions: np.ndarray  # (T, 7) float64
+    obs: dict[str, np.ndarray] = field(default_factory=dict)  # LIBERO's low-dim obs keys, (T, d) each
+    rewards: np.ndarray | None = None  # (T,)
+    dones: np.ndarray | None = None  # (T,)
+
+    @property
+    def steps(self) -> int:
+        return len(self.actions)
+
+
+def run_episode(env, expert, task, init_state: np.ndarray, init_index: int, max_steps: int | None = None) -> Episode:
+    """Load `init_state`, let objects settle, then step `expert` until success or the suite's step limit.
+
+    The settle steps are not recorded: the demo starts where a policy would start (DESIGN.md protocol).
+    """
+    max_steps = MAX_POLICY_STEPS[task.suite] if max_steps is None else max_steps
+    env.reset()
+    obs = env.set_init_state(init_state)
+    for _ in range(SETTLE_STEPS):
+        obs, _, _, _ = env.step(list(DUMMY_ACTION))
+    expert.reset(obs)
+    states, actions, rewards, dones = [], [], [], []
+    low_dim: dict[str, list[np.ndarray]] = {k: [] for k in _OBS_KEYS}
+    done = False
+    for _ in range(max_steps):
+        states.append(np.asarray(env.env.sim.get_state().flatten(), dtype=np.float64))
+        for key, fn in _OBS_KEYS.items():
+            low_dim[key].append(fn(obs))
+        action = np.asarray(expert.act(obs), dtype=np.float64)
+        obs, reward, done, _ = env.step(action.tolist())
+        actions.append(action)
+        rewards.append(float(reward))
+        dones.append(bool(done))
+        if done:
+            break
+    return Episode(
+        init_index=init_index,
+        success=bool(done),
+        states=np.stack(states),
+        actions=np.stack(actions),
+        obs={k: np.stack(v) for k, v in low_dim.items()},
+        rewards=np.asarray(rewards),
+        dones=np.asarray(dones, dtype=np.uint8),
+    )
+
+
+def _ee_ori(obs) -> np.ndarray:
+    from slotvla.libero.proprio import quat_to_axis_angle
+
+    return quat_to_axis_angle(obs["robot0_eef_quat"])
+
+
+# LIBERO's demo files carry these under obs/ (images are left out: `slotvla annotate` renders them).
+_OBS_KEYS = {
+    "ee_pos": lambda o: np.asarray(o["robot0_eef_pos"], dtype=np.float64),
+    "ee_ori": _ee_ori,
+    "ee_states": lambda o: np.r_[o["robot0_eef_pos"], _ee_ori(o)],
+    "gripper_states": lambda o: np.asarray(o["robot0_gripper_qpos"], dtype=np.float64),
+    "joint_states": lambda o: np.asarray(o["robot0_joint_pos"], dtype=np.float64),
+}
