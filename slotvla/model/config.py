@@ -93,8 +93,8 @@ class ModelConfig:
             problems.append(f"action_q01/action_q99 need {self.action_dim} values each")
         elif any(hi <= lo for lo, hi in zip(self.action_q01[:-1], self.action_q99[:-1], strict=True)):
             problems.append("action_q99 must be greater than action_q01 in every normalised dimension")
-        if self.encoder.kind == "conv" and self.image_size % self.encoder.grid:
-            problems.append(f"image_size {self.image_size} is not a multiple of grid {self.encoder.grid}")
+        if self.encoder.kind == "conv" and self.image_size % (2 * self.encoder.grid):
+            problems.append(f"image_size {self.image_size} is not a multiple of 2 * grid ({2 * self.encoder.grid})")
         if problems:
             raise ValueError("invalid SlotVLA config: " + "; ".join(problems))
 

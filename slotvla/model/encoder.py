@@ -29,25 +29,34 @@ def sincos_2d(grid: int, dim: int) -> torch.Tensor:
 
 
 class ConvStem(nn.Module):
-    """A small strided CNN: (B, 3, H, W) -> (B, grid * grid, d); the tiny preset's 128 px -> 16 x 16."""
+    """A small CNN: (B, 3, H, W) -> (B, grid * grid, d); the tiny preset's 128 px -> 16 x 16.
+
+    A patchify convolution (kernel = stride) to 2 * grid, one stride-2 stage to grid, then one stage at
+    grid resolution: about 30 M multiply-accumulates per 128 px frame, so that on a CPU the policy
+    stays cheap next to the simulator's rendering.
+    """
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
-        stride_total = cfg.image_size // cfg.encoder.grid
-        n_down = int(math.log2(stride_total))
-        if 2**n_down != stride_total or n_down != len(cfg.encoder.conv_channels):
-            raise ValueError(
-                f"conv encoder: image_size / grid = {stride_total} needs {n_down} stride-2 stages, "
-                f"conv_channels has {len(cfg.encoder.conv_channels)}"
-            )
-        layers: list[nn.Module] = []
-        c_in = 3
-        for c_out in cfg.encoder.conv_channels:
-            layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1), nn.GroupNorm(8, c_out), nn.GELU()]
-            layers += [nn.Conv2d(c_out, c_out, 3, padding=1), nn.GroupNorm(8, c_out), nn.GELU()]
-            c_in = c_out
-        self.body = nn.Sequential(*layers)
-        self.proj = nn.Conv2d(c_in, cfg.d_model, 1)
+        grid = cfg.encoder.grid
+        if cfg.image_size % (2 * grid):
+            raise ValueError(f"conv encoder: image_size {cfg.image_size} must be a multiple of 2 * grid ({2 * grid})")
+        if len(cfg.encoder.conv_channels) != 3:
+            raise ValueError(f"conv encoder: conv_channels needs 3 widths, got {cfg.encoder.conv_channels}")
+        patch = cfg.image_size // (2 * grid)
+        c0, c1, c2 = cfg.encoder.conv_channels
+        self.body = nn.Sequential(
+            nn.Conv2d(3, c0, patch, stride=patch),  # (B, c0, 2 grid, 2 grid)
+            nn.GroupNorm(8, c0),
+            nn.GELU(),
+            nn.Conv2d(c0, c1, 3, stride=2, padding=1),  # (B, c1, grid, grid)
+            nn.GroupNorm(8, c1),
+            nn.GELU(),
+            nn.Conv2d(c1, c2, 3, padding=1),  # (B, c2, grid, grid)
+            nn.GroupNorm(8, c2),
+            nn.GELU(),
+        )
+        self.proj = nn.Conv2d(c2, cfg.d_model, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         feat = self.proj(self.body(x))  # (B, d, grid, grid)
