@@ -17,6 +17,8 @@ COMMANDS: dict[str, str] = {
     "info": "slotvla.commands.info",
     "demos": "slotvla.commands.demos",
     "annotate": "slotvla.commands.annotate",
+    "stats": "slotvla.commands.stats",
+    "preview": "slotvla.commands.preview",
     "serve": "slotvla_server.commands.serve",
     "bench": "slotvla_server.commands.bench",
     "train": "slotvla.train.command",
