@@ -1,0 +1,118 @@
+"""DynamicBatcher with a real tiny policy: batching, max_batch, isolation of a bad row."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+from slotvla_server.batcher import DynamicBatcher
+
+
+@pytest.fixture(scope="module")
+def policy(tmp_path_factory):
+    from slotvla.cli import main
+    from slotvla.policy import SlotVLAPolicy
+
+    out = tmp_path_factory.mktemp("ckpt") / "orc_tiny"
+    assert main(["init", "--variant", "orc", "--preset", "tiny", "--out", str(out)]) == 0
+    return SlotVLAPolicy.from_checkpoint(out)
+
+
+def inputs(policy, seed: int):
+    rng = np.random.default_rng(seed)
+    spec = policy.spec
+    images = rng.integers(0, 256, (len(spec.cameras), spec.image_size, spec.image_size, 3), dtype=np.uint8)
+    return images, rng.normal(0, 0.1, spec.proprio_dim).astype(np.float32)
+
+
+def alone(policy, state, images, proprio):
+    return policy.step([state], images[None], proprio[None])
+
+
+async def _with_batcher(batcher: DynamicBatcher, coro_fn):
+    batcher.start()
+    try:
+        return await coro_fn()
+    finally:
+        await batcher.close()
+
+
+def test_concurrent_submits_of_different_episodes_at_different_steps_form_one_batch(policy):
+    states = [policy.new_episode("open the drawer", i) for i in range(4)]
+    obs = [inputs(policy, i) for i in range(4)]
+    # advance episode 0 by two steps and episode 1 by one, so the batch mixes steps 2, 1, 0, 0
+    for _ in range(2):
+        states[0] = alone(policy, states[0], *obs[0]).states[0]
+    states[1] = alone(policy, states[1], *obs[1]).states[0]
+    expected = [alone(policy, s, *o) for s, o in zip(states, obs, strict=True)]
+
+    batcher = DynamicBatcher(policy, max_batch=8, max_delay_s=30.0, expected=lambda: 4)
+
+    async def go():
+        return await asyncio.gather(*(batcher.submit(s, *o) for s, o in zip(states, obs, strict=True)))
+
+    outs = asyncio.run(_with_batcher(batcher, go))
+    assert [o.batch_size for o in outs] == [4, 4, 4, 4]
+    for out, ref in zip(outs, expected, strict=True):
+        np.testing.assert_allclose(out.action, ref.actions[0], atol=1e-5)
+        assert out.state.step == ref.states[0].step
+        assert out.explanation is None and out.language_tokens > 0
+
+
+def test_max_batch_splits_and_explanations_go_to_who_asked(policy):
+    states = [policy.new_episode("open the drawer", i) for i in range(5)]
+    obs = [inputs(policy, 10 + i) for i in range(5)]
+    sizes: list[int] = []
+    batcher = DynamicBatcher(
+        policy, max_batch=2, max_delay_s=30.0, expected=lambda: 5, on_batch=lambda n, s: sizes.append(n)
+    )
+
+    async def go():
+        return await asyncio.gather(
+            *(batcher.submit(s, *o, explain=(i == 3)) for i, (s, o) in enumerate(zip(states, obs, strict=True)))
+        )
+
+    outs = asyncio.run(_with_batcher(batcher, go))
+    assert sorted(sizes) == [1, 2, 2] and max(o.batch_size for o in outs) == 2
+    assert [o.explanation is not None for o in outs] == [False, False, False, True, False]
+    assert outs[3].explanation.boxes.shape[1] == 4
+
+
+def test_a_lone_episode_is_not_held_for_the_delay(policy):
+    """With expected() == 1 the batch closes at once; a 10-minute max_delay would otherwise hang."""
+    state = policy.new_episode("open the drawer", 0)
+    batcher = DynamicBatcher(policy, max_batch=8, max_delay_s=600.0, expected=lambda: 1)
+
+    async def go():
+        return await asyncio.wait_for(batcher.submit(state, *inputs(policy, 0)), timeout=120)
+
+    out = asyncio.run(_with_batcher(batcher, go))
+    assert out.batch_size == 1
+
+
+def test_a_bad_row_fails_alone(policy):
+    states = [policy.new_episode("open the drawer", i) for i in range(3)]
+    obs = [inputs(policy, 20 + i) for i in range(3)]
+    bad_proprio = np.zeros(policy.spec.proprio_dim + 1, np.float32)  # the policy's own check refuses it
+    batcher = DynamicBatcher(policy, max_batch=8, max_delay_s=30.0, expected=lambda: 3)
+
+    async def go():
+        return await asyncio.gather(
+            batcher.submit(states[0], *obs[0]),
+            batcher.submit(states[1], obs[1][0], bad_proprio),
+            batcher.submit(states[2], *obs[2]),
+            return_exceptions=True,
+        )
+
+    outs = asyncio.run(_with_batcher(batcher, go))
+    assert isinstance(outs[1], ValueError) and "proprio" in str(outs[1])
+    for i in (0, 2):
+        np.testing.assert_allclose(outs[i].action, alone(policy, states[i], *obs[i]).actions[0], atol=1e-5)
+
+
+def test_bad_settings_are_refused(policy):
+    with pytest.raises(ValueError, match="max_batch"):
+        DynamicBatcher(policy, max_batch=0, max_delay_s=0.01)
+    with pytest.raises(ValueError, match="max_delay_s"):
+        DynamicBatcher(policy, max_batch=1, max_delay_s=-1)

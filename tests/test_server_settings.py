@@ -1,0 +1,58 @@
+"""ServerSettings: SLOTVLA_* environment variables, flags over them, and errors that name the field."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+from pydantic import ValidationError
+from slotvla_server.commands import serve
+from slotvla_server.settings import ServerSettings
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    serve.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_defaults():
+    s = ServerSettings()
+    assert (s.port, s.metrics_port, s.max_batch, s.idle_ttl_s, s.device) == (50051, 9090, 16, 300.0, "cpu")
+    assert s.token is None and s.tls_cert is None
+
+
+def test_environment_then_flags(monkeypatch):
+    monkeypatch.setenv("SLOTVLA_MAX_BATCH", "32")
+    monkeypatch.setenv("SLOTVLA_PORT", "6000")
+    monkeypatch.setenv("SLOTVLA_TOKEN", "from-env")
+    s = serve.settings_from(parse(["--port", "7000", "--checkpoint", "ckpt"]))
+    assert s.max_batch == 32 and s.port == 7000 and str(s.checkpoint) == "ckpt"
+    assert s.token_value() == "from-env" and "from-env" not in repr(s)  # the secret stays out of logs
+
+
+def test_no_warmup_flag():
+    assert serve.settings_from(parse(["--no-warmup"])).warmup is False
+    assert serve.settings_from(parse([])).warmup is True
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"max_batch": 0}, "max_batch"),
+        ({"port": 70000}, "port"),
+        ({"device": "tpu"}, "device is 'tpu'"),
+        ({"tls_cert": "a.crt"}, "tls_cert and tls_key go together"),
+        ({"idle_ttl_s": 0}, "idle_ttl_s"),
+    ],
+)
+def test_bad_values_name_the_field(kwargs, field):
+    with pytest.raises(ValidationError, match=field):
+        ServerSettings(**kwargs)
+
+
+def test_serve_reports_bad_settings_without_a_traceback(capsys):
+    assert serve.run(parse(["--max-batch", "0"])) == 2
+    assert "max_batch" in capsys.readouterr().err
+    assert serve.run(parse([])) == 2  # no checkpoint
+    assert "--checkpoint" in capsys.readouterr().err

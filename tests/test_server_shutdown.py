@@ -1,0 +1,73 @@
+"""`slotvla serve` as a real process: after SIGTERM the call in flight finishes, new calls get
+UNAVAILABLE (with the drain's own message, so the server was still up), and the process exits 0."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import grpc
+import numpy as np
+import pytest
+from slotvla_client import PolicyClient, PolicyError
+from slotvla_client._proto import policy_pb2 as pb
+from slotvla_client.images import encode_observation
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    from slotvla.cli import main
+
+    out = tmp_path_factory.mktemp("ckpt") / "orc_tiny"
+    assert main(["init", "--variant", "orc", "--preset", "tiny", "--out", str(out)]) == 0
+    return out
+
+
+def start_server(checkpoint, tmp_path, *flags):
+    ready = tmp_path / "ready.json"
+    log = open(tmp_path / "server.log", "w")  # noqa: SIM115  (the process outlives this function)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", str(checkpoint), "--host", "127.0.0.1",
+         "--port", "0", "--metrics-port", "-1", "--ready-file", str(ready), *flags],
+        stdout=log, stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    deadline = time.monotonic() + 180
+    while not ready.exists():
+        assert proc.poll() is None, (tmp_path / "server.log").read_text()
+        assert time.monotonic() < deadline, "server did not become ready"
+        time.sleep(0.1)
+    return proc, json.loads(ready.read_text())
+
+
+def test_sigterm_finishes_in_flight_calls_and_refuses_new_ones(checkpoint, tmp_path):
+    proc, ready = start_server(checkpoint, tmp_path, "--max-delay-ms", "4000", "--grace-s", "30")
+    target = f"127.0.0.1:{ready['port']}"
+    try:
+        with PolicyClient(target, timeout_s=60) as client:
+            info = client.model_info()
+            s = info.image_size
+            obs = ({c: np.zeros((s, s, 3), np.uint8) for c in info.cameras}, np.zeros(info.proprio_dim, np.float32))
+            a = client.start_episode("open the drawer", seed=0)
+            b = client.start_episode("close the drawer", seed=1)
+            a.act(*obs)  # A was just answered, so B's next step waits for A in the batcher (up to 4 s)
+            in_flight = client._stub.Act.future(
+                pb.ActRequest(episode_id=b.episode_id, step=0, observation=encode_observation(*obs)), timeout=60
+            )
+            time.sleep(0.5)
+            proc.send_signal(signal.SIGTERM)
+            time.sleep(0.5)
+            with PolicyClient(target, timeout_s=10, retries=0) as late:
+                with pytest.raises(PolicyError) as err:
+                    late.start_episode("pick up the ketchup")
+                assert err.value.code == grpc.StatusCode.UNAVAILABLE
+                assert "shutting down" in err.value.details
+            answer = in_flight.result(timeout=60)
+            assert answer.step == 0 and len(answer.action.values) == info.action_dim
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
