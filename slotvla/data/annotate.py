@@ -70,7 +70,7 @@ def run_job(job: AnnotateJob) -> dict:
         keys = demo_file.demo_keys(src)[: job.per_task]
     path = plus_path(job.out, task.suite, task.name)
     path.parent.mkdir(parents=True, exist_ok=True)
-    done = _complete_demos(path)
+    done = complete_demos(path)
     todo = [k for k in keys if k not in done]
     result = {"task": task.name, "suite": task.suite, "demos": 0, "frames": 0, "seconds": 0.0}
     if not todo:
@@ -102,7 +102,7 @@ def run_job(job: AnnotateJob) -> dict:
             frames = annotate_demo(env, demo, table.lut, len(table.names), job.camera)
             if key in data:  # an interrupted earlier try
                 del data[key]
-            _write_demo(data.create_group(key), frames)
+            write_episode(data.create_group(key), frames)
             g = data[key]
             g.attrs.update(source=str(job.source), source_demo=key, frames=len(frames["actions"]))
             g.attrs["init_index"] = init_index
@@ -117,7 +117,7 @@ def run_job(job: AnnotateJob) -> dict:
 
 
 def annotate_demo(env, demo, lut: np.ndarray, n_objects: int, camera: str) -> dict[str, np.ndarray]:
-    """Render every kept frame of one demo (`actions`, `states`); returns the arrays `_write_demo` stores."""
+    """Render every kept frame of one demo (`actions`, `states`); returns the arrays `write_episode` stores."""
     from robosuite.utils.camera_utils import get_real_depth_map
 
     from slotvla.libero.images import upright
@@ -145,7 +145,8 @@ def annotate_demo(env, demo, lut: np.ndarray, n_objects: int, camera: str) -> di
     return arrays
 
 
-def _write_demo(g, frames: dict[str, np.ndarray]) -> None:
+def write_episode(g, frames: dict[str, np.ndarray]) -> None:
+    """Store one episode's arrays in group `g`: images chunked per frame, the rest gzip-compressed."""
     for key, value in frames.items():
         if key in ("rgb", "depth", "instance"):  # images: one frame per chunk, fast gzip
             chunks = (IMAGE_CHUNK, *value.shape[1:])
@@ -154,7 +155,8 @@ def _write_demo(g, frames: dict[str, np.ndarray]) -> None:
             g.create_dataset(key, data=value, compression="gzip", compression_opts=4)
 
 
-def _complete_demos(path: Path) -> set[str]:
+def complete_demos(path: Path) -> set[str]:
+    """Episode keys of a LIBERO+ file that were written to the end."""
     if not path.exists():
         return set()
     import h5py
