@@ -20,6 +20,7 @@ def _task(i: int, name: str) -> TaskSpec:
 def _record(task: str, trial: int, success: bool, error: str | None = None, attempt: int = 0, steps: int = 50):
     return {"suite": "libero_goal", "task": task, "task_num": 1, "trial": trial, "seed": trial, "attempt": attempt,
             "success": success, "steps": steps, "env_steps": steps + 10, "error": error, "restarted": 0,
+            "wall_s": 2.0,
             "visual_tokens_per_step": 20.0, "latency_steps_ms": [1.0] * steps, "worker": 0}
 
 

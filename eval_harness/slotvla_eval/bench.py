@@ -58,6 +58,7 @@ def camera_bench(suite: str, task_num: int, cameras: tuple[str, ...], image_size
         "default_cameras": ["agentview", "robot0_eye_in_hand"], "default_image_size": 128,
         "default_env_steps_per_s": round(max(default), 2),
         "ratio": round(max(mine) / max(default), 3),
+        "each_run": {"policy": [round(x, 2) for x in mine], "default": [round(x, 2) for x in default]},
         "goal": 1.4,
     }
 
@@ -83,9 +84,12 @@ def steady_rate(records: list[dict]) -> float:
 
 
 def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps: int, workers: int,
-                     inflight: int, deadline_s: float = 10.0) -> dict:
+                     inflight: int, repeats: int = 1, deadline_s: float = 10.0) -> dict:
     """Env steps/s of `workers` workers with the served policy at `target`, against the same workers
-    with the zero action in-process rendering the same cameras (the simulator-only limit)."""
+    with the zero action in-process rendering the same cameras (the simulator-only limit).
+
+    The two runs alternate `repeats` times and the best of each is kept, as in `camera_bench`.
+    """
     from slotvla_client import PolicyClient
 
     from slotvla_eval.config import EvalConfig, PolicyConfig, WorkerConfig
@@ -96,21 +100,27 @@ def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps
     info = client.model_info()
     client.close()
     cameras, size = tuple(info.cameras), int(info.image_size)
-    served = PolicyConfig(kind="served", target=target, deadline_s=deadline_s)
-    zero = PolicyConfig(kind="zero", cameras=cameras, image_size=size)
+    policies = {"zero": PolicyConfig(kind="zero", cameras=cameras, image_size=size),
+                "served": PolicyConfig(kind="served", target=target, deadline_s=deadline_s)}
     out: dict = {"workers": workers, "inflight": inflight, "suite": suite, "tasks": tasks, "trials": trials,
-                 "max_policy_steps": max_steps, "cameras": list(cameras), "image_size": size}
-    for name, policy in (("zero", zero), ("served", served)):
-        with tempfile.TemporaryDirectory(prefix=f"slotvla-bench-{name}-") as d:
-            wcfg = WorkerConfig(policy=policy, inflight=inflight, max_policy_steps=max_steps)
-            cfg = EvalConfig(suite=suite, tasks=tasks, trials=trials, workers=workers, out=d, worker=wcfg,
-                             progress=False)
-            summary = run_eval(cfg, write_plots_files=False)
-            records = read_jsonl(Path(d) / "episodes.jsonl")
-        out[name] = {"env_steps_per_s": round(steady_rate(records), 2),
-                     "errors": summary["overall"]["errors"], "episodes": summary["overall"]["episodes"],
-                     "policy_latency_ms": summary["overall"]["policy_latency_ms"],
-                     "visual_tokens_per_step": summary["overall"]["visual_tokens_per_step"]}
+                 "max_policy_steps": max_steps, "repeats": repeats, "cameras": list(cameras), "image_size": size}
+    rates: dict[str, list[float]] = {}
+    for _ in range(repeats):
+        for name, policy in policies.items():
+            with tempfile.TemporaryDirectory(prefix=f"slotvla-bench-{name}-") as d:
+                wcfg = WorkerConfig(policy=policy, inflight=inflight, max_policy_steps=max_steps)
+                cfg = EvalConfig(suite=suite, tasks=tasks, trials=trials, workers=workers, out=d,
+                                 worker=wcfg, progress=False)
+                summary = run_eval(cfg, write_plots_files=False)
+                records = read_jsonl(Path(d) / "episodes.jsonl")
+            rate = round(steady_rate(records), 2)
+            o = summary["overall"]
+            rates.setdefault(name, []).append(rate)
+            if name not in out or rate > out[name]["env_steps_per_s"]:
+                out[name] = {"env_steps_per_s": rate, "errors": o["errors"], "episodes": o["episodes"],
+                             "policy_latency_ms": o["policy_latency_ms"],
+                             "visual_tokens_per_step": o["visual_tokens_per_step"]}
+            out[name]["each_run_env_steps_per_s"] = rates[name]
     out["ratio"] = round(out["served"]["env_steps_per_s"] / out["zero"]["env_steps_per_s"], 3)
     out["goal"] = 0.8
     return out

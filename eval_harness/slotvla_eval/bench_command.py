@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, default=60, help="policy steps per benchmark episode")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--inflight", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="alternate the compared runs this many times and keep the best of each")
     parser.add_argument("--json", nargs="?", const="-", default="-", metavar="FILE",
                         help="write the JSON object into FILE instead of stdout")
 
@@ -95,10 +97,11 @@ def run(args: argparse.Namespace) -> int:
                            "image_size": int(info.image_size)}
         if args.what in ("all", "cameras"):
             result["cameras"] = camera_bench(args.suite, int(args.tasks.split(",")[0].split("-")[0]),
-                                             tuple(info.cameras), int(info.image_size), args.camera_steps)
+                                             tuple(info.cameras), int(info.image_size), args.camera_steps,
+                                             args.repeats)
         if args.what in ("all", "served"):
             result["served"] = throughput_bench(target, args.suite, args.tasks, args.trials, args.max_steps,
-                                                args.workers, args.inflight)
+                                                args.workers, args.inflight, args.repeats)
     print(_report(result), file=sys.stderr)
     text = json.dumps(result)
     if args.json == "-":

@@ -30,6 +30,7 @@ def _group(records: list[dict]) -> dict:
         "errors": len(records) - len(clean),
         "restarted": sum(int(r.get("restarted", 0)) for r in records),
         "mean_steps": round(float(np.mean([r["steps"] for r in clean])), 2) if clean else None,
+        "mean_wall_s": round(float(np.mean([r["wall_s"] for r in clean])), 3) if clean else None,
         "policy_latency_ms": {"p50": _pct(lat, 50), "p99": _pct(lat, 99)},
         # step-weighted mean over episodes
         "visual_tokens_per_step": (round(sum(t * s for t, s in tok) / max(1, sum(s for _, s in tok)), 3)
