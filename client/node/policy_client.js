@@ -1,0 +1,98 @@
+'use strict';
+/**
+ * Node.js client of slotvla.v1.PolicyService, built from proto/slotvla/v1/policy.proto at run time
+ * (no generated code): the proto stays the one source of truth for every language.
+ *
+ *   const { PolicyClient } = require('./policy_client');
+ *   const client = new PolicyClient('localhost:50051', { token, timeoutMs: 10000 });
+ *   const ep = await client.startEpisode('put the bowl on the plate', { seed: 0 });
+ *   const answer = await client.act(ep.episode_id, 0, [{ camera: 'agentview', rgb, height, width }], proprio);
+ *   await client.endEpisode(ep.episode_id);
+ *
+ * Images are upright RGB, row-major (H, W, 3) bytes (Buffer or Uint8Array), sent as RAW_RGB8.
+ */
+const path = require('path');
+const grpc = require('@grpc/grpc-js');
+const protoLoader = require('@grpc/proto-loader');
+
+const PROTO_ROOT = path.resolve(__dirname, '..', '..', 'proto');
+const PROTO_FILE = 'slotvla/v1/policy.proto';
+
+function loadService() {
+  const definition = protoLoader.loadSync(PROTO_FILE, {
+    includeDirs: [PROTO_ROOT],
+    keepCase: true, // field names exactly as in the proto (episode_id, not episodeId)
+    longs: Number, // uint64 step and params fit in a double for any real episode
+    enums: String,
+    defaults: true,
+  });
+  return grpc.loadPackageDefinition(definition).slotvla.v1.PolicyService;
+}
+
+class PolicyClient {
+  /**
+   * @param {string} target "host:port"
+   * @param {{token?: string, rootCert?: Buffer, timeoutMs?: number}} options
+   */
+  constructor(target, options = {}) {
+    const Service = loadService();
+    const creds = options.rootCert ? grpc.credentials.createSsl(options.rootCert) : grpc.credentials.createInsecure();
+    this.stub = new Service(target, creds);
+    this.timeoutMs = options.timeoutMs ?? 10000;
+    this.metadata = new grpc.Metadata();
+    if (options.token) this.metadata.set('authorization', `Bearer ${options.token}`);
+  }
+
+  /** One unary call with the deadline and token; rejects with the gRPC error (code, details). */
+  call(method, request) {
+    return new Promise((resolve, reject) => {
+      const deadline = new Date(Date.now() + this.timeoutMs);
+      this.stub[method](request, this.metadata, { deadline }, (err, response) => (err ? reject(err) : resolve(response)));
+    });
+  }
+
+  modelInfo() {
+    return this.call('GetModelInfo', {});
+  }
+
+  /** -> StartEpisodeResponse {episode_id, seed, model_info, idle_ttl_s} */
+  startEpisode(instruction, { seed, episodeId } = {}) {
+    const request = { instruction };
+    if (seed !== undefined) request.seed = seed;
+    if (episodeId !== undefined) request.episode_id = episodeId;
+    return this.call('StartEpisode', request);
+  }
+
+  /**
+   * One step. images: [{camera, rgb, height, width}] with rgb the (H, W, 3) bytes; proprio: numbers.
+   * -> ActResponse {episode_id, step, action: {values, tokens, timing, explanation}, replayed}
+   */
+  act(episodeId, step, images, proprio, wantExplanation = false) {
+    return this.call('Act', {
+      episode_id: episodeId,
+      step,
+      observation: {
+        images: images.map((im) => ({
+          camera: im.camera,
+          encoding: 'RAW_RGB8',
+          height: im.height,
+          width: im.width,
+          data: Buffer.from(im.rgb),
+        })),
+        proprio: Array.from(proprio),
+      },
+      want_explanation: wantExplanation,
+    });
+  }
+
+  /** -> EndEpisodeResponse {steps} */
+  endEpisode(episodeId) {
+    return this.call('EndEpisode', { episode_id: episodeId });
+  }
+
+  close() {
+    this.stub.close();
+  }
+}
+
+module.exports = { PolicyClient, loadService, PROTO_ROOT, PROTO_FILE };
