@@ -251,6 +251,8 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
     import psutil
 
     load_before = round(psutil.cpu_percent(interval=1.0), 1)
+    if load_before > 20:
+        log(f"warning: the CPUs were {load_before}% busy before the run; other jobs skew both measurements")
     server = None
     target, pid = cfg.target, cfg.server_pid
     if target is None:

@@ -1,0 +1,52 @@
+"""`slotvla bench` end to end on a tiny run: it starts a real server, drives it over gRPC, steps the same
+checkpoint in-process, and writes one JSON object with the keys the issue names (values not timed)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from slotvla_server.benchmark import BenchConfig, _batches_used, percentiles
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    from slotvla.cli import main
+
+    out = tmp_path_factory.mktemp("ckpt") / "orc_tiny"
+    assert main(["init", "--variant", "orc", "--preset", "tiny", "--out", str(out)]) == 0
+    return out
+
+
+def test_bench_writes_the_documented_json(checkpoint, tmp_path):
+    from slotvla.cli import main
+
+    out = tmp_path / "bench.json"
+    argv = ["bench", "--checkpoint", str(checkpoint), "--episodes", "3", "--steps", "4", "--warmup-steps", "1",
+            "--max-delay-ms", "20", "--idle-episodes", "5", "--json", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    r = json.loads(out.read_text())
+    for key in ("episodes", "steps", "latency_ms", "throughput_steps_per_s", "inprocess_throughput_steps_per_s",
+                "serving_efficiency", "inprocess_latency_ms_p50", "mean_batch_size", "visual_tokens_per_step",
+                "gflops_per_step"):  # fmt: skip
+        assert key in r, key
+    assert (r["episodes"], r["steps"], r["total_steps"]) == (3, 4, 12)
+    assert r["latency_ms"]["p50"] <= r["latency_ms"]["p90"] <= r["latency_ms"]["p99"]
+    assert 1 <= r["mean_batch_size"] <= 3
+    assert r["serving_efficiency"] == pytest.approx(
+        r["throughput_steps_per_s"] / r["inprocess_throughput_steps_per_s"], rel=0.01
+    )
+    assert r["visual_tokens_per_step"] == 28 and r["gflops_per_step"] > 0 and r["variant"] == "orc"
+    assert r["idle_memory"]["idle_episodes"] == 5 and r["idle_memory"]["rss_after_mb"] > 0
+
+
+def test_batches_used_recovers_model_steps_from_per_call_sizes():
+    # 2 steps of 4 episodes, 1 of 2, 3 alone: calls report 4,4,4,4,4,4,4,4,2,2,1,1,1
+    assert _batches_used([4] * 8 + [2] * 2 + [1] * 3) == [1, 1, 1, 2, 4, 4]
+
+
+def test_percentiles_and_config_checks():
+    p = percentiles([1.0, 2.0, 3.0, 4.0, 100.0])
+    assert p["p50"] == 3.0 and p["p99"] > p["p90"] > p["p50"] and p["mean"] == 22.0
+    with pytest.raises(ValueError, match="episodes is 0"):
+        BenchConfig(checkpoint="x", episodes=0)
