@@ -85,10 +85,15 @@ class PolicyClient:
                 return method(request, timeout=self.timeout_s, metadata=self._metadata)
             except grpc.RpcError as exc:
                 code = exc.code() if callable(getattr(exc, "code", None)) else grpc.StatusCode.UNKNOWN
-                if code == grpc.StatusCode.UNAVAILABLE and attempt + 1 < attempts:
+                details = exc.details() if callable(getattr(exc, "details", None)) else str(exc)
+                # After a lost connection the first attempt may still be computing on the server: the
+                # retry then hears "in flight" and waits for that answer, which the next retry replays.
+                retriable = code == grpc.StatusCode.UNAVAILABLE or (
+                    attempt > 0 and code == grpc.StatusCode.FAILED_PRECONDITION and "in flight" in (details or "")
+                )
+                if retriable and attempt + 1 < attempts:
                     time.sleep(min(0.05 * 4**attempt, 1.0))
                     continue
-                details = exc.details() if callable(getattr(exc, "details", None)) else str(exc)
                 raise PolicyError(code, details or "") from None
         raise AssertionError("unreachable")
 

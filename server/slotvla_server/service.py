@@ -33,6 +33,11 @@ _EPISODE_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
 MAX_INSTRUCTION_BYTES = 2048
 
 
+def _retrieve(task: asyncio.Task) -> None:
+    if not task.cancelled():
+        task.exception()
+
+
 def model_info(spec, *, max_batch: int, max_episodes: int, max_message_bytes: int, idle_ttl_s: float, device: str):
     """A `ModelInfo` message from the policy's PolicySpec and the server's limits."""
     return pb.ModelInfo(
@@ -240,6 +245,7 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         # Shielded: if the caller goes away mid-step, the step still lands in the session, so the
         # client's retry of the same step gets this answer instead of a second state advance.
         task = asyncio.ensure_future(self._advance(session, step, images, proprio, request.want_explanation, arrived))
+        task.add_done_callback(_retrieve)  # a caller that left never reads the task's error
         return await asyncio.shield(task)
 
     async def _advance(self, session: Session, step: int, images, proprio, explain: bool, arrived: float):
