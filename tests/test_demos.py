@@ -1,0 +1,44 @@
+"""`slotvla demos` on one real task: LIBERO's HDF5 layout, replay metadata, resume."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from slotvla.data import demo_file
+from slotvla.data.demos import DemoJob, run_job, success_table
+
+pytestmark = pytest.mark.sim
+
+
+def test_demo_file_layout_and_resume(tmp_path):
+    from slotvla.libero.env import suite_tasks
+
+    task = next(t for t in suite_tasks("libero_goal") if t.name == "put_the_bowl_on_the_plate")
+    job = DemoJob(str(tmp_path), "libero_goal", task.task_id, per_task=1, max_tries=3)
+    first = run_job(job)
+    assert first["new_demos"] == 1
+    path = demo_file.demo_path(tmp_path, "libero_goal", task.name)
+    with h5py.File(path, "r") as f:
+        data = f["data"]
+        assert json.loads(data.attrs["problem_info"])["language_instruction"] == task.instruction
+        assert json.loads(data.attrs["env_args"])["env_kwargs"]["controller"] == "OSC_POSE"
+        assert data.attrs["bddl_file_name"] == f"libero_goal/{task.bddl_file}"
+        assert demo_file.task_of_file(f) == task
+        demo = data["demo_0"]
+        T = demo.attrs["num_samples"]
+        assert demo["actions"].shape == (T, 7)
+        assert demo["states"].shape[0] == T and demo["dones"][-1] == 1
+        for key in ("ee_pos", "ee_ori", "gripper_states", "joint_states"):
+            assert demo["obs"][key].shape[0] == T
+        # the first stored state is the initial state after the settle steps, so it differs from the raw one
+        assert demo.attrs["init_index"] == 0
+        assert np.isfinite(demo["states"][:]).all()
+    assert demo_file.tries(path)[0][0] is True
+    again = run_job(job)  # resumes: nothing left to do
+    assert again["new_tries"] == 0
+    rows = success_table(tmp_path)
+    assert rows[0]["task"] == task.name and rows[0]["succeeded"] == rows[0]["tried"] == 1
