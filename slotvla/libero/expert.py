@@ -68,8 +68,12 @@ class ScriptedExpert:
         inner = env.env if hasattr(env, "env") else env
         plan = plan_from_goal(inner.parsed_problem["goal_state"])
         for step in plan:
+            if isinstance(step, OpenDrawer | TurnOn):
+                raise UnsupportedTask(f"task {task.name!r}: {type(step).__name__} is not scripted")
             if isinstance(step, PickPlace) and step.obj not in inner.obj_body_id:
                 raise UnsupportedTask(f"task {task.name!r}: object {step.obj!r} has no body to grasp")
+            if isinstance(step, PickPlace) and _is_drawer_region(step.target):
+                raise UnsupportedTask(f"task {task.name!r}: placing into a drawer needs it opened first")
         return cls(env, plan, config)
 
     def reset(self, obs=None) -> None:
@@ -150,11 +154,13 @@ class ScriptedExpert:
         yield from self._move(sc.eef_pos() + np.r_[0, 0, 0.08], OPEN, None, tol=0.02)
 
     def _open_drawer(self, step: OpenDrawer) -> Iterator[np.ndarray]:
-        raise UnsupportedTask(f"opening {step.region!r} is not scripted yet")
+        raise UnsupportedTask(f"opening {step.region!r} is not scripted")
         yield  # pragma: no cover
 
     def _turn_on(self, step: TurnOn) -> Iterator[np.ndarray]:
-        raise UnsupportedTask(f"turning on {step.fixture!r} is not scripted yet")
+        # Tried: pushing the knob's lever and grasp-and-twist; the hand cannot reach low enough beside
+        # the knob near the robot's base, so the task is declared unsupported rather than failed.
+        raise UnsupportedTask(f"turning on {step.fixture!r} is not scripted")
         yield  # pragma: no cover
 
     # --- geometry --------------------------------------------------------------------------------
@@ -206,23 +212,26 @@ class ScriptedExpert:
                 return
             yield self._toward(goal, gripper, closing)
 
-    def _toward(self, goal: np.ndarray, gripper: float, closing) -> np.ndarray:
+    def _toward(self, goal: np.ndarray, gripper: float, closing, keep_sign: bool = False) -> np.ndarray:
         """One action that moves the grip site toward `goal`, pointing down, fingers closing along `closing`."""
         cfg = self.config
         dpos = np.clip(cfg.pos_gain * (goal - self.scene.eef_pos()) / POS_SCALE, -cfg.max_speed, cfg.max_speed)
-        drot = np.clip(cfg.rot_gain * self._rot_error(closing) / ROT_SCALE, -1.0, 1.0)
+        drot = np.clip(cfg.rot_gain * self._rot_error(closing, keep_sign) / ROT_SCALE, -1.0, 1.0)
         return np.r_[dpos, drot, gripper]
 
     def _hold(self, gripper: float) -> np.ndarray:
         return np.r_[np.zeros(3), np.clip(self._rot_error(None) / ROT_SCALE, -1, 1), gripper]
 
-    def _rot_error(self, closing) -> np.ndarray:
-        """World-frame axis-angle from the current hand rotation to the desired one."""
+    def _rot_error(self, closing, keep_sign: bool = False) -> np.ndarray:
+        """World-frame axis-angle from the current hand rotation to the desired one.
+
+        The fingers are symmetric, so `closing` and its opposite are the same grasp and the nearer one is
+        taken, unless `keep_sign` (a twist must turn the way it is told)."""
         rot = self.scene.eef_rot()
         current = rot @ self._closing_local
         current_h = current[:2] / (np.linalg.norm(current[:2]) + 1e-9)
         want = current_h if closing is None else np.asarray(closing, dtype=float)
-        if float(np.dot(want, current_h)) < 0:  # fingers are symmetric: the nearer of +-axis
+        if not keep_sign and float(np.dot(want, current_h)) < 0:
             want = -want
         desired = _down_rotation(self._closing_local, np.r_[want, 0.0])
         return _axis_angle(desired @ rot.T)

@@ -76,6 +76,9 @@ class Scene:
         if collision_only:
             solid = geoms[np.asarray(self._model.geom_contype)[geoms] != 0]
             geoms = solid if len(solid) else geoms
+        return self._box_of(geoms)
+
+    def _box_of(self, geoms: np.ndarray) -> Box:
         corners = []
         aabb = np.asarray(self._model.geom_aabb)[geoms]  # (n, 6): centre xyz, half sizes xyz, geom frame
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])  # (8, 3)
@@ -103,6 +106,17 @@ class Scene:
             pts.append((world - origin) @ rot)  # into the body frame
         pts = np.concatenate(pts)
         return (pts.max(0) - pts.min(0)) / 2, rot
+
+    def body_box(self, body_name: str) -> Box:
+        """World-frame box around the collision geoms of one named MuJoCo body (e.g. a stove's knob)."""
+        body = self.sim.model.body_name2id(body_name)
+        geoms = np.flatnonzero(np.asarray(self._model.geom_bodyid) == body)
+        solid = geoms[np.asarray(self._model.geom_contype)[geoms] != 0]
+        return self._box_of(solid if len(solid) else geoms)
+
+    def joint_qpos(self, joint_name: str) -> float:
+        """Position of a one-dof joint (a drawer's slide, a knob's hinge)."""
+        return float(self.sim.data.qpos[self.sim.model.get_joint_qpos_addr(joint_name)])
 
     def site_pos(self, name: str) -> np.ndarray:
         """(3,) world position of a named site (LIBERO regions are sites)."""
