@@ -59,7 +59,9 @@ def run_job(job: DemoJob) -> dict:
     if successes >= job.per_task or not todo:
         _emit(("skip", task.name, job.per_task))
         return result
-    env = make_env(task, cameras=())
+    # No hard reset: rebuilding the MuJoCo model on every reset costs a third of an episode, and
+    # set_init_state overwrites the whole simulator state anyway.
+    env = make_env(task, cameras=(), hard_reset=False)
     try:
         expert = ScriptedExpert.for_task(task, env)
     except UnsupportedTask as e:

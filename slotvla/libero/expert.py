@@ -28,6 +28,7 @@ __all__ = ["ExpertConfig", "ScriptedExpert", "UnsupportedTask"]
 OPEN, CLOSE = -1.0, 1.0
 # OSC_POSE maps an action of 1.0 to 0.05 m and 0.5 rad of set-point motion (the controller's output_max).
 POS_SCALE, ROT_SCALE = 0.05, 0.5
+MAX_GRASP_WIDTH = 0.075  # the Panda's fingers open to about 8 cm
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,17 @@ class ScriptedExpert:
                 raise UnsupportedTask(f"task {task.name!r}: object {step.obj!r} has no body to grasp")
             if isinstance(step, PickPlace) and _is_drawer_region(step.target):
                 raise UnsupportedTask(f"task {task.name!r}: placing into a drawer needs it opened first")
-        return cls(env, plan, config)
+        expert = cls(env, plan, config)
+        for step in plan:
+            if isinstance(step, PickPlace) and "bowl" not in step.obj:
+                ext, rot = expert.scene.local_extents(step.obj)
+                widths = [2 * ext[i] for i in range(3) if abs(rot[2, i]) < 0.7]
+                if widths and min(widths) > MAX_GRASP_WIDTH:
+                    raise UnsupportedTask(
+                        f"task {task.name!r}: {step.obj!r} is {min(widths):.2f} m across at its narrowest, "
+                        f"wider than the open gripper ({MAX_GRASP_WIDTH} m); pushing is not scripted"
+                    )
+        return expert
 
     def reset(self, obs=None) -> None:
         """Start the plan from the current simulator state (call after set_init_state)."""
@@ -238,7 +249,9 @@ class ScriptedExpert:
 
 
 def _is_drawer_region(name: str) -> bool:
-    return "cabinet" in name and name.rsplit("_", 2)[-2] in ("top", "middle", "bottom")
+    """A cabinet's drawer interior (`..._top_region`), not its top surface (`..._top_side`)."""
+    parts = name.rsplit("_", 2)
+    return "cabinet" in name and parts[-1] == "region" and parts[-2] in ("top", "middle", "bottom")
 
 
 def _down_rotation(closing_local: np.ndarray, closing_world: np.ndarray) -> np.ndarray:
