@@ -7,6 +7,9 @@
    server used: that is the ceiling serving can reach, and `serving_efficiency` is the ratio.
 3. One episode in-process at batch 1 gives the latency floor (`inprocess_latency_ms_p50`).
 
+With `repeats` > 1, steps 1 and 2 alternate and the best of each is reported (each repeat too), so
+that load from other jobs on a shared machine hits both sides alike.
+
 Optionally, N idle episodes are opened (one step each) to measure the server's resident memory
 growth, which needs the server's pid (known when this module started the server itself).
 """
@@ -48,9 +51,11 @@ class BenchConfig:
     server_pid: int | None = None
     inprocess: bool = True
     frames: int = 8  # distinct synthetic frames per episode, cycled
+    repeats: int = 1  # gRPC and in-process rounds, alternated; the best of each is reported
+    torch_threads: int | None = None  # for the server started here and the in-process run alike
 
     def __post_init__(self):
-        for name in ("episodes", "steps"):
+        for name in ("episodes", "steps", "repeats"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} is {getattr(self, name)}, expected >= 1")
         if self.idle_episodes < 0:
@@ -261,6 +266,8 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
             extra += ["--max-batch", str(cfg.max_batch)]
         if cfg.max_delay_ms is not None:
             extra += ["--max-delay-ms", str(cfg.max_delay_ms)]
+        if cfg.torch_threads is not None:
+            extra += ["--torch-threads", str(cfg.torch_threads)]
         extra += ["--max-episodes", str(max(4096, cfg.episodes + cfg.idle_episodes + 16))]
         log(f"starting slotvla serve on {cfg.checkpoint} ...")
         server = LocalServer(cfg.checkpoint, extra).wait_ready()
@@ -270,26 +277,52 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
         client.wait_until_ready(60.0)
         info = client.model_info()
         obs = _synthetic(info, cfg.episodes, cfg.frames)
+        policy = None
+        if cfg.inprocess:
+            import torch
+
+            from slotvla.policy import SlotVLAPolicy
+
+            if cfg.torch_threads:
+                torch.set_num_threads(cfg.torch_threads)
+            policy = SlotVLAPolicy.from_checkpoint(cfg.checkpoint)
+            if policy.spec.checkpoint_digest != info.checkpoint_digest:
+                log(f"warning: the server serves {info.checkpoint_digest}, not {policy.spec.checkpoint_digest}")
         if cfg.warmup_steps:
             log(f"warm-up: {cfg.episodes} episodes x {cfg.warmup_steps} steps")
             _grpc_round(client, obs, cfg.warmup_steps, cfg.encoding, seed0=10_000)
-        log(f"gRPC: {cfg.episodes} episodes x {cfg.steps} steps against {target}")
-        cpu0 = psutil.cpu_times()
-        wall, records = _grpc_round(client, obs, cfg.steps, cfg.encoding, seed0=0)
-        cpu1 = psutil.cpu_times()
+        # gRPC and in-process alternate, so that a burst of load from other jobs hits both alike;
+        # the best of each is kept.
+        repeats = []
+        for rep in range(cfg.repeats):
+            log(f"[{rep + 1}/{cfg.repeats}] gRPC: {cfg.episodes} episodes x {cfg.steps} steps against {target}")
+            cpu0 = psutil.cpu_times()
+            wall, records = _grpc_round(client, obs, cfg.steps, cfg.encoding, seed0=0)
+            cpu1 = psutil.cpu_times()
+            busy = 100.0 * (1 - (cpu1.idle - cpu0.idle) / max(1e-9, sum(cpu1) - sum(cpu0)))
+            one = {"wall": wall, "records": records, "throughput": len(records) / wall, "cpu_busy": busy}
+            if policy is not None:
+                log(f"[{rep + 1}/{cfg.repeats}] in-process: the same checkpoint at the batch sizes the server used")
+                sizes = [r[1] for r in records]
+                one["inprocess"], one["lat1"] = _inprocess(
+                    policy, obs, _batches_used(sizes), single_steps=min(cfg.steps, 100)
+                )
+            repeats.append(one)
+        best = max(repeats, key=lambda one: one["throughput"])
+        records = best["records"]
         rtt = [r[0] for r in records]
         sizes = [r[1] for r in records]
-        total = len(records)
         result: dict = {
             "episodes": cfg.episodes,
             "steps": cfg.steps,
-            "total_steps": total,
+            "total_steps": len(records),
             "target": target if cfg.target else "local (started by bench)",
             "encoding": cfg.encoding,
+            "repeats": cfg.repeats,
             "latency_ms": percentiles(rtt),
             "queue_ms": percentiles([r[2] for r in records]),
             "inference_ms": percentiles([r[3] for r in records]),
-            "throughput_steps_per_s": round(total / wall, 2),
+            "throughput_steps_per_s": round(best["throughput"], 2),
             "mean_batch_size": round(float(np.mean(sizes)), 2),
             "model_steps": len(_batches_used(sizes)),
             "visual_tokens_per_step": int(info.visual_tokens_per_step),
@@ -300,27 +333,29 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
             "checkpoint_digest": info.checkpoint_digest,
             "server_max_batch": int(info.max_batch),
             "server_device": info.device,
+            "torch_threads": cfg.torch_threads,
             "cpu_busy_percent_before": load_before,
-            "cpu_busy_percent_during_grpc": round(
-                100.0 * (1 - (cpu1.idle - cpu0.idle) / max(1e-9, sum(cpu1) - sum(cpu0))), 1
-            ),
+            "cpu_busy_percent_during_grpc": round(best["cpu_busy"], 1),
             "cpu_count": os.cpu_count(),
         }
-        if cfg.inprocess:
-            from slotvla.policy import SlotVLAPolicy
-
-            log("in-process: the same checkpoint at the batch sizes the server used")
-            policy = SlotVLAPolicy.from_checkpoint(cfg.checkpoint)
-            if policy.spec.checkpoint_digest != info.checkpoint_digest:
-                log(f"warning: the server serves {info.checkpoint_digest}, not {policy.spec.checkpoint_digest}")
-            inproc, lat1 = _inprocess(policy, obs, _batches_used(sizes), single_steps=min(cfg.steps, 100))
-            p50_1 = float(np.percentile(lat1, 50))
+        if policy is not None:
+            inproc = max(one["inprocess"] for one in repeats)
+            p50_1 = min(float(np.percentile(one["lat1"], 50)) for one in repeats)
             result.update(
                 inprocess_throughput_steps_per_s=round(inproc, 2),
-                serving_efficiency=round(result["throughput_steps_per_s"] / inproc, 3),
+                serving_efficiency=round(best["throughput"] / inproc, 3),
                 inprocess_latency_ms_p50=round(p50_1, 3),
                 # meaningful with --episodes 1: what gRPC, decoding and the batcher add to one step
                 grpc_minus_inprocess_p50_ms=round(result["latency_ms"]["p50"] - p50_1, 3),
+                each_repeat=[
+                    {
+                        "throughput_steps_per_s": round(one["throughput"], 2),
+                        "inprocess_throughput_steps_per_s": round(one["inprocess"], 2),
+                        "latency_ms_p50": round(float(np.percentile([r[0] for r in one["records"]], 50)), 3),
+                        "inprocess_latency_ms_p50": round(float(np.percentile(one["lat1"], 50)), 3),
+                    }
+                    for one in repeats
+                ],
             )
         if cfg.idle_episodes:
             if pid is None:

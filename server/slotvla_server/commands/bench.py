@@ -28,6 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-delay-ms", type=float, default=None, help="for the server started here")
     p.add_argument("--idle-episodes", type=int, default=0, help="also measure server RSS growth for N idle episodes")
     p.add_argument("--server-pid", type=int, default=None, help="pid of --target's server (for --idle-episodes)")
+    p.add_argument("--repeats", type=int, default=1, help="alternate gRPC and in-process rounds; keep the best")
+    p.add_argument("--torch-threads", type=int, default=None, help="torch threads, server and in-process alike")
     p.add_argument("--no-inprocess", action="store_true", help="skip the in-process comparison")
     p.add_argument("--json", nargs="?", const="-", default=None, metavar="FILE", help="write one JSON object")
 
@@ -49,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
         idle_episodes=args.idle_episodes,
         server_pid=args.server_pid,
         inprocess=not args.no_inprocess,
+        repeats=args.repeats,
+        torch_threads=args.torch_threads,
     )
     result = run_bench(cfg, log=lambda msg: print(msg, file=sys.stderr, flush=True))
     text = json.dumps(result, indent=None if args.json == "-" else 2)
