@@ -37,3 +37,19 @@ def test_expert_solves_a_libero_object_task_from_its_first_initial_state():
     assert episode.actions.shape[1] == 7
     assert np.all(np.abs(episode.actions) <= 1.0)  # OSC_POSE inputs are clipped to [-1, 1]
     assert set(np.unique(episode.actions[:, 6])) <= {-1.0, 1.0}
+
+
+@pytest.mark.sim
+def test_expert_refuses_tasks_it_cannot_script():
+    from slotvla.libero.env import make_env, suite_tasks
+    from slotvla.libero.expert import ScriptedExpert
+
+    for name in ("turn_on_the_stove", "push_the_plate_to_the_front_of_the_stove"):
+        task = next(t for t in suite_tasks("libero_goal") if t.name == name)
+        env = make_env(task, cameras=())
+        try:
+            env.reset()
+            with pytest.raises(UnsupportedTask, match=name):
+                ScriptedExpert.for_task(task, env)
+        finally:
+            env.close()
