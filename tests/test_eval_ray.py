@@ -14,7 +14,7 @@ from slotvla_eval.runner import run_eval
 
 pytestmark = pytest.mark.sim
 
-KEYS = ("task", "trial", "seed", "success", "steps", "env_steps", "error")
+KEYS = ("task", "trial", "seed", "success", "steps", "env_steps", "error", "actions_sha256")
 
 
 def test_ray_actors_match_local_workers(tmp_path):

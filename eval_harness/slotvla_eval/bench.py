@@ -63,14 +63,21 @@ def camera_bench(suite: str, task_num: int, cameras: tuple[str, ...], image_size
     }
 
 
-def steady_rate(records: list[dict]) -> float:
-    """Env steps/s while every worker was busy: from the last worker's first start to the first worker's
-    last end, counting each episode's steps in proportion to its overlap with that window (env creation
-    and the ragged tail are left out, the same way for every policy)."""
+def steady_rate(records: list[dict], skip_first: int = 0) -> float:
+    """Env steps/s while every worker was busy with warm envs.
+
+    The window runs from the latest, over workers, start of a worker's episode number `skip_first + 1`
+    (its first `skip_first` episodes overlap the creation of its envs) to the earliest, over workers,
+    end of a worker's last episode (the ragged tail); each episode's env steps count in proportion to
+    its overlap with the window. Env creation and the tail are thus left out alike for every policy.
+    """
     by_worker: dict[int, list[dict]] = {}
     for r in records:
         by_worker.setdefault(r["worker"], []).append(r)
-    t0 = max(min(r["started_at"] for r in rs) for rs in by_worker.values())
+    starts = [sorted(x["started_at"] for x in rs) for rs in by_worker.values()]
+    if any(len(s) <= skip_first for s in starts):
+        raise ValueError("benchmark too short: a worker ran no episode after its warm-up; raise --trials")
+    t0 = max(s[skip_first] for s in starts)
     t1 = min(max(r["ended_at"] for r in rs) for rs in by_worker.values())
     if t1 <= t0:
         raise ValueError("benchmark too short: no window in which all workers ran; raise --trials")
@@ -113,7 +120,7 @@ def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps
                                  worker=wcfg, progress=False)
                 summary = run_eval(cfg, write_plots_files=False)
                 records = read_jsonl(Path(d) / "episodes.jsonl")
-            rate = round(steady_rate(records), 2)
+            rate = round(steady_rate(records, skip_first=inflight), 2)
             o = summary["overall"]
             rates.setdefault(name, []).append(rate)
             if name not in out or rate > out[name]["env_steps_per_s"]:

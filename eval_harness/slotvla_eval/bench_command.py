@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", default="libero_object")
     parser.add_argument("--tasks", default="1", help="tasks (paper numbers) for the served benchmark")
     parser.add_argument("--camera-steps", type=int, default=100, help="env steps per camera measurement")
-    parser.add_argument("--trials", type=int, default=8, help="episodes per task in each served run")
+    parser.add_argument("--trials", type=int, default=12, help="episodes per task in each served run")
     parser.add_argument("--max-steps", type=int, default=60, help="policy steps per benchmark episode")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--inflight", type=int, default=2)

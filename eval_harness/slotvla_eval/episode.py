@@ -8,6 +8,7 @@ others step, and each starts and ends on its own.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from concurrent.futures import Executor, Future
 from typing import Any
@@ -66,6 +67,7 @@ class EpisodeRun:
         self.settled = 0
         self.latencies: list[float] = []
         self.tokens: list[int] = []
+        self.actions = hashlib.sha256()  # of every action sent to the env, to compare runs exactly
         self.obs = self._env_call(lambda: (self.env.reset(), self.env.set_init_state(self.init_state))[1])
         if self.video is not None:
             self.video.restart()
@@ -137,6 +139,7 @@ class EpisodeRun:
             self.tokens.append(outcome.visual_tokens)
         if self.video is not None:
             self.video.mark(outcome.kept_boxes)
+        self.actions.update(np.asarray(outcome.values, dtype=np.float32).tobytes())
         success = self._env_step(outcome.values.astype(np.float64))
         self.steps += 1
         if self.video is not None:
@@ -177,6 +180,7 @@ class EpisodeRun:
                                   "p99": _percentile(self.latencies, 99)},
             "visual_tokens_per_step": round(float(np.mean(self.tokens)), 3) if self.tokens else None,
             "restarted": self.restarted,
+            "actions_sha256": self.actions.hexdigest()[:16],
             "error": error,
             # per-step latencies, so that run-wide percentiles and the histogram are exact
             "latency_steps_ms": [round(x, 2) for x in self.latencies],
