@@ -64,7 +64,7 @@ class ToyWindows(Dataset):
             "episode_key": f"toy/{e}",
         }
 
-    def all_actions(self) -> torch.Tensor:
+    def actions(self) -> torch.Tensor:
         return torch.cat([self[i]["actions"] for i in range(len(self))])
 
 

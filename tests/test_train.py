@@ -18,6 +18,17 @@ from slotvla.train.train_state import load_train_state
 from slotvla.train.trainer import StepBatchSampler, TrainConfig, fit, lr_at
 
 CPU = Runtime(rank=0, world=1, device=torch.device("cpu"))
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One intra-op thread (two spin against each other on a shared 2-core machine); restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 # a small model on 64 px frames keeps each step well under a second on a shared CPU
 SMALL = {
     "num_slots": 6,

@@ -23,6 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init", default=None, help="checkpoint to start from (stage 2: the stage-1 checkpoint)")
     add_model_flags(p)  # used when there is no --init; ablation flags also override an --init config
     p.add_argument("--suites", default=None, help="comma-separated suites to train on (default: all in --data)")
+    p.add_argument("--split", choices=("train", "all"), default="train", help="episodes to train on")
     p.add_argument("--window", type=int, default=4, help="consecutive frames per window (slots carried)")
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--batch-size", type=int, default=8, help="windows per step and per process")
@@ -35,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=0, help="data loader worker processes")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--no-amp", action="store_true", help="train in float32 on GPU too")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1 on CPU)")
     p.add_argument("--track-temperature", type=float, default=0.1, help="tau of the tracking loss")
     p.add_argument("--track-gap", type=int, default=1, help="frames apart that still count as nearby")
     p.add_argument("--quality-windows", type=int, default=256, help="val windows for stage-1 quality")
@@ -58,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         preset=args.preset,
         overrides=overrides_from(args),
         suites=tuple(args.suites.split(",")) if args.suites else None,
+        split=args.split,
         window=args.window,
         steps=args.steps,
         batch_size=args.batch_size,

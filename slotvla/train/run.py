@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from slotvla.model.slotvla import SlotVLA
@@ -28,6 +29,7 @@ class TrainRequest:
     preset: str = "tiny"
     overrides: dict[str, Any] = field(default_factory=dict)  # ModelConfig fields (ablation flags)
     suites: tuple[str, ...] | None = None
+    split: str = "train"  # episodes trained on ("all" for tiny datasets whose hash split is lopsided)
     window: int = 4
     steps: int = 2000
     batch_size: int = 8
@@ -40,7 +42,7 @@ class TrainRequest:
     workers: int = 0
     device: str = "auto"
     amp: bool = True
-    threads: int | None = None
+    threads: int | None = None  # torch CPU threads; None: 1 on CPU (see run_training)
     seed: int = 0
     track_temperature: float = 0.1
     track_gap: int = 1
@@ -104,10 +106,9 @@ def _collate():
 
 def dataset_actions(dataset) -> torch.Tensor:
     """(N, 7) every kept action of the dataset's episodes, for the q01/q99 normaliser."""
-    if hasattr(dataset, "all_actions"):
-        return torch.as_tensor(dataset.all_actions(), dtype=torch.float32)
-    # fallback: read windows; each frame is counted once per window it appears in (same quantiles
-    # up to edge effects), and images are loaded too, which is slow on big datasets
+    if hasattr(dataset, "actions"):  # LiberoPlusWindows reads them without touching the images
+        return torch.as_tensor(np.asarray(dataset.actions()), dtype=torch.float32)
+    # any other dataset of windows: each frame counts once per window it appears in
     return torch.cat([torch.as_tensor(dataset[i]["actions"]) for i in range(len(dataset))])
 
 
@@ -140,12 +141,16 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
     from slotvla.train.losses import Stage1Weights
     from slotvla.train.trainer import TrainConfig, fit
 
-    if req.threads:
-        torch.set_num_threads(req.threads)
     runtime = setup_runtime(req.device)
+    if runtime.device.type == "cpu":
+        # One thread unless asked: on this project's shared 2-core machine two intra-op threads made a
+        # stage-1 step 40x slower than one (spin-waiting against the other processes), see README.
+        torch.set_num_threads(req.threads or 1)
+    elif req.threads:
+        torch.set_num_threads(req.threads)
     out = Path(req.out)
     model = build_model(req)
-    train_set = _dataset(req, "train")
+    train_set = _dataset(req, req.split)
     collate = _collate()
     cfg = TrainConfig(
         stage=req.stage,
@@ -215,7 +220,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
         record = {
             **summary,
             "data": str(req.data),
-            "split": "train",
+            "split": req.split,
             "windows": len(train_set),
             "window": req.window,
             "episodes": _episode_count(train_set),
@@ -226,7 +231,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "resumed": result.resumed,
             # a chunked run (--stop-after, or a kill) sums the wall time of its processes
             "wall_s": result.wall_s + (earlier[-1]["wall_s"] if earlier and result.resumed else 0.0),
-            "quality_split": "val",
+            "quality_split": "val" if req.split == "train" else "val (also trained on: --split all)",
         }
         runs = [r for r in base if r["stage"] < req.stage] + [record]
         previous = (out / CARD_FILE).read_text() if (out / CARD_FILE).is_file() else None
