@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(total=len(jobs) * args.per_task, desc="annotate", unit="demo", file=sys.stderr)
     frames = 0
     start = time.perf_counter()
+    cpu0 = _children_cpu_s()
     with ctx.Pool(max(1, args.workers), initializer=_init_worker, initargs=(queue,)) as pool:
         pending = pool.map_async(run_job, jobs, chunksize=1)
         while True:
@@ -55,7 +56,10 @@ def run(args: argparse.Namespace) -> int:
                 break
             time.sleep(0.2)
         results = pending.get()
+        pool.close()
+        pool.join()  # reaped workers count in RUSAGE_CHILDREN
     bar.close()
+    cpu = _children_cpu_s() - cpu0
     wall = time.perf_counter() - start
     new_frames = sum(r["frames"] for r in results)
     summary = {
@@ -65,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
         "frames": new_frames,
         "wall_s": round(wall, 1),
         "frames_per_s": round(new_frames / wall, 2) if new_frames else 0.0,
+        "cpu_s": round(cpu, 1),
+        "cpu_s_per_frame": round(cpu / new_frames, 4) if new_frames else None,
         "tasks": results,
     }
     if args.json:
@@ -75,5 +81,14 @@ def run(args: argparse.Namespace) -> int:
             Path(args.json).write_text(text + "\n")
     else:
         print(f"{summary['demos']} demos, {new_frames} frames in {wall:.0f} s "
-              f"({summary['frames_per_s']} frames/s, {args.workers} workers)")
+              f"({summary['frames_per_s']} frames/s, {args.workers} workers; "
+              f"{summary['cpu_s_per_frame']} CPU s per frame)")
     return 0
+
+
+def _children_cpu_s() -> float:
+    """CPU seconds (user + system) used by finished child processes: the cost free of other load."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -30,17 +31,19 @@ def run(args: argparse.Namespace) -> int:
     from slotvla.data.demos import DemoJob, _init_worker, run_job, success_table, write_table
     from slotvla.libero.env import parse_task_list
 
-    jobs = [
-        DemoJob(args.out, suite, t.task_id, args.per_task, args.max_tries)
-        for suite in args.suite
-        for t in parse_task_list(suite, args.tasks)
-    ]
+    with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints; stdout is for --json
+        jobs = [
+            DemoJob(args.out, suite, t.task_id, args.per_task, args.max_tries)
+            for suite in args.suite
+            for t in parse_task_list(suite, args.tasks)
+        ]
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     bar = tqdm(total=len(jobs) * args.per_task, desc="demos", unit="demo", file=sys.stderr)
     counted: dict[str, int] = {}
     results = []
     start = time.perf_counter()
+    cpu0 = _children_cpu_s()
     with ctx.Pool(max(1, args.workers), initializer=_init_worker, initargs=(queue,)) as pool:
         pending = pool.map_async(run_job, jobs, chunksize=1)
         while True:
@@ -57,18 +60,24 @@ def run(args: argparse.Namespace) -> int:
                 break
             time.sleep(0.2)
         results = pending.get()
+        pool.close()
+        pool.join()  # reaped workers count in RUSAGE_CHILDREN
     bar.close()
+    cpu = _children_cpu_s() - cpu0
     wall = time.perf_counter() - start
     rows = success_table(args.out, args.first)
     write_table(rows, Path(args.out) / "expert_success.json")
     new = sum(r["new_demos"] for r in results)
+    tries = sum(r["new_tries"] for r in results)
     summary = {
         "out": args.out,
         "workers": args.workers,
         "new_demos": new,
-        "new_tries": sum(r["new_tries"] for r in results),
+        "new_tries": tries,
         "wall_s": round(wall, 1),
         "demos_per_hour": round(new / wall * 3600, 1) if new else 0.0,
+        "cpu_s": round(cpu, 1),
+        "cpu_s_per_try": round(cpu / tries, 2) if tries else None,
         "unsupported": {r["task"]: r["unsupported"] for r in results if "unsupported" in r},
         "tasks": rows,
     }
@@ -83,5 +92,14 @@ def run(args: argparse.Namespace) -> int:
             rate = "-" if r["rate"] is None else f"{100 * r['rate']:.0f}%"
             head = f"{r['suite']:>15} {r['task'][:70]:<70}"
             print(f"{head} {r['succeeded']:>3}/{r['tried']:<3} {rate:>5}  demos {r['demos']}")
-        print(f"{new} new demos in {wall:.0f} s ({summary['demos_per_hour']} demos/hour, {args.workers} workers)")
+        print(f"{new} new demos in {wall:.0f} s ({summary['demos_per_hour']} demos/hour, {args.workers} workers; "
+              f"{summary['cpu_s_per_try']} CPU s per try)")
     return 0
+
+
+def _children_cpu_s() -> float:
+    """CPU seconds (user + system) used by finished child processes: the cost free of other load."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime

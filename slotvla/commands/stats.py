@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -21,7 +22,8 @@ def run(args: argparse.Namespace) -> int:
     if not Path(args.dir).is_dir():
         print(f"stats: {args.dir} is not a folder", file=sys.stderr)
         return 2
-    stats = suite_stats(args.dir)
+    with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints while the BDDL files are read
+        stats = suite_stats(args.dir)
     if not stats:
         print(f"stats: no LIBERO+ files (SUITE/TASK.hdf5) under {args.dir}", file=sys.stderr)
         return 2

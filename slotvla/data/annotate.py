@@ -48,8 +48,12 @@ _queue = None
 
 
 def _init_worker(queue) -> None:
+    """Pool initializer: keep the progress queue; the worker's stdout (LIBERO prints) goes to stderr."""
+    import os
+
     global _queue
     _queue = queue
+    os.dup2(2, 1)
 
 
 def _emit(event: tuple) -> None:

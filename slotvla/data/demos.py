@@ -34,8 +34,15 @@ _queue = None  # progress events from this worker to the parent (set by the pool
 
 
 def _init_worker(queue) -> None:
+    """Pool initializer: keep the progress queue, and send the worker's stdout to stderr.
+
+    LIBERO and robosuite print to stdout; the parent's stdout is reserved for `--json`.
+    """
+    import os
+
     global _queue
     _queue = queue
+    os.dup2(2, 1)
 
 
 def _emit(event: tuple) -> None:
