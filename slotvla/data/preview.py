@@ -43,5 +43,8 @@ def render_preview(rgb, instance, boxes, valid, names, relevant, scale: int = 4,
         colour = tuple(int(c) for c in colours[g])
         draw.rectangle([x0, y0, x1 - 1, y1 - 1], outline=colour, width=3 if relevant[g] else 1)
         label = f"{g + 1} {name}{'*' if relevant[g] else ''}"
-        draw.text((x0 + 2, max(18, y0 - 11)), label, fill=colour)
+        tx, ty = x0 + 1, max(18, y0 - 12)
+        left_, top_, right_, bottom_ = draw.textbbox((tx, ty), label)
+        draw.rectangle([left_ - 1, top_ - 1, right_ + 1, bottom_ + 1], fill=colour)  # legible on any background
+        draw.text((tx, ty), label, fill=(255, 255, 255) if sum(colour) < 450 else (0, 0, 0))
     return canvas
