@@ -82,11 +82,28 @@ def _report(result: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run the chosen benchmarks; JSON on stdout (or FILE), a readable report on stderr."""
     os.environ.setdefault("LP_NUM_THREADS", "1")
+    result: dict = {"machine": {"cpus": os.cpu_count()}}
+    try:
+        _measure(args, result)
+    except (RuntimeError, ValueError) as e:
+        print(f"slotvla eval-bench: {e}", file=sys.stderr)
+        return 1
+    print(_report(result), file=sys.stderr)
+    text = json.dumps(result)
+    if args.json == "-":
+        print(text)
+    else:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+    ok = all(result[k]["ratio"] >= result[k]["goal"] for k in ("cameras", "served") if k in result)
+    return 0 if ok else 1
+
+
+def _measure(args: argparse.Namespace, result: dict) -> None:
     from slotvla_client import PolicyClient
 
     from slotvla_eval.bench import camera_bench, throughput_bench
 
-    result: dict = {"machine": {"cpus": os.cpu_count()}}
     with contextlib.redirect_stdout(sys.stderr), (
         _server(args.checkpoint) if args.checkpoint else contextlib.nullcontext(args.target)
     ) as target:
@@ -102,12 +119,3 @@ def run(args: argparse.Namespace) -> int:
         if args.what in ("all", "served"):
             result["served"] = throughput_bench(target, args.suite, args.tasks, args.trials, args.max_steps,
                                                 args.workers, args.inflight, args.repeats)
-    print(_report(result), file=sys.stderr)
-    text = json.dumps(result)
-    if args.json == "-":
-        print(text)
-    else:
-        with open(args.json, "w") as f:
-            f.write(text + "\n")
-    ok = all(result[k]["ratio"] >= result[k]["goal"] for k in ("cameras", "served") if k in result)
-    return 0 if ok else 1
