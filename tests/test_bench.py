@@ -38,6 +38,7 @@ def test_bench_writes_the_documented_json(checkpoint, tmp_path):
     )
     assert r["visual_tokens_per_step"] == 28 and r["gflops_per_step"] > 0 and r["variant"] == "orc"
     assert r["idle_memory"]["idle_episodes"] == 5 and r["idle_memory"]["rss_after_mb"] > 0
+    assert r["idle_memory"]["state_bytes_per_episode"] > 0
 
 
 def test_batches_used_recovers_model_steps_from_per_call_sizes():

@@ -226,7 +226,20 @@ def _inprocess(policy, obs, batches: list[int], single_steps: int):
     return throughput, lat
 
 
-def _idle_memory(client: PolicyClient, info, pid: int, n: int) -> dict:
+def _state_bytes(metrics_port: int | None) -> float | None:
+    """The server's own count of bytes held by live episodes (slotvla_episode_state_bytes)."""
+    if metrics_port is None:
+        return None
+    import urllib.request
+
+    text = urllib.request.urlopen(f"http://127.0.0.1:{metrics_port}/metrics", timeout=10).read().decode()
+    for line in text.splitlines():
+        if line.startswith("slotvla_episode_state_bytes "):
+            return float(line.split()[1])
+    return None
+
+
+def _idle_memory(client: PolicyClient, info, pid: int, n: int, metrics_port: int | None = None) -> dict:
     """Server RSS before and after opening `n` episodes that each take one step and then idle."""
     import psutil
 
@@ -240,9 +253,11 @@ def _idle_memory(client: PolicyClient, info, pid: int, n: int) -> dict:
         eps.append(ep)
     time.sleep(0.5)
     rss1 = proc.memory_info().rss
+    held = _state_bytes(metrics_port)
     for ep in eps:
         ep.end()
     return {
+        "state_bytes_per_episode": None if held is None else round(held / n),
         "idle_episodes": n,
         "rss_before_mb": round(rss0 / 2**20, 1),
         "rss_after_mb": round(rss1 / 2**20, 1),
@@ -363,7 +378,8 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
                     "idle_episodes needs the server's pid: omit --target (bench starts it) or give --server-pid"
                 )
             log(f"memory: {cfg.idle_episodes} idle episodes")
-            result["idle_memory"] = _idle_memory(client, info, pid, cfg.idle_episodes)
+            metrics_port = server.metrics_port if server is not None else None
+            result["idle_memory"] = _idle_memory(client, info, pid, cfg.idle_episodes, metrics_port)
         client.close()
         return result
     finally:
