@@ -11,9 +11,22 @@ import pytest
 from slotvla.data import demo_file
 from slotvla.data.demos import DemoJob, run_job, success_table
 
-pytestmark = pytest.mark.sim
+
+def test_task_of_an_original_libero_file_comes_from_its_bddl_file_name(tmp_path):
+    # Original LIBERO demo files carry only bddl_file_name (with their own path prefix).
+    path = tmp_path / "put_the_bowl_on_the_plate_demo.hdf5"
+    with h5py.File(path, "w") as f:
+        f.create_group("data").attrs["bddl_file_name"] = "libero/bddl_files/libero_goal/put_the_bowl_on_the_plate.bddl"
+    with h5py.File(path, "r") as f:
+        task = demo_file.task_of_file(f)
+    assert (task.suite, task.name) == ("libero_goal", "put_the_bowl_on_the_plate")
+    with h5py.File(path, "a") as f:
+        f["data"].attrs["bddl_file_name"] = "x/libero_goal/no_such_task.bddl"
+    with h5py.File(path, "r") as f, pytest.raises(ValueError, match="no_such_task"):
+        demo_file.task_of_file(f)
 
 
+@pytest.mark.sim
 def test_demo_file_layout_and_resume(tmp_path):
     from slotvla.libero.env import suite_tasks
 

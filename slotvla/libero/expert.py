@@ -165,12 +165,14 @@ class ScriptedExpert:
         yield from self._move(sc.eef_pos() + np.r_[0, 0, 0.08], OPEN, None, tol=0.02)
 
     def _open_drawer(self, step: OpenDrawer) -> Iterator[np.ndarray]:
+        # Tried: from above the cabinet's top and the next handle leave no room for a finger behind the
+        # bar; turned sideways (fingers above and below the bar) the hand hits what stands in front.
         raise UnsupportedTask(f"opening {step.region!r} is not scripted")
         yield  # pragma: no cover
 
     def _turn_on(self, step: TurnOn) -> Iterator[np.ndarray]:
-        # Tried: pushing the knob's lever and grasp-and-twist; the hand cannot reach low enough beside
-        # the knob near the robot's base, so the task is declared unsupported rather than failed.
+        # Tried: pushing the knob's pointer round and grasp-and-twist from above; the tick marks around
+        # the dial stop the fingertips a centimetre above the pointer, so the task is declared unsupported.
         raise UnsupportedTask(f"turning on {step.fixture!r} is not scripted")
         yield  # pragma: no cover
 
@@ -223,26 +225,25 @@ class ScriptedExpert:
                 return
             yield self._toward(goal, gripper, closing)
 
-    def _toward(self, goal: np.ndarray, gripper: float, closing, keep_sign: bool = False) -> np.ndarray:
+    def _toward(self, goal: np.ndarray, gripper: float, closing) -> np.ndarray:
         """One action that moves the grip site toward `goal`, pointing down, fingers closing along `closing`."""
         cfg = self.config
         dpos = np.clip(cfg.pos_gain * (goal - self.scene.eef_pos()) / POS_SCALE, -cfg.max_speed, cfg.max_speed)
-        drot = np.clip(cfg.rot_gain * self._rot_error(closing, keep_sign) / ROT_SCALE, -1.0, 1.0)
+        drot = np.clip(cfg.rot_gain * self._rot_error(closing) / ROT_SCALE, -1.0, 1.0)
         return np.r_[dpos, drot, gripper]
 
     def _hold(self, gripper: float) -> np.ndarray:
         return np.r_[np.zeros(3), np.clip(self._rot_error(None) / ROT_SCALE, -1, 1), gripper]
 
-    def _rot_error(self, closing, keep_sign: bool = False) -> np.ndarray:
+    def _rot_error(self, closing) -> np.ndarray:
         """World-frame axis-angle from the current hand rotation to the desired one.
 
-        The fingers are symmetric, so `closing` and its opposite are the same grasp and the nearer one is
-        taken, unless `keep_sign` (a twist must turn the way it is told)."""
+        The fingers are symmetric, so `closing` and its opposite are the same grasp: the nearer is taken."""
         rot = self.scene.eef_rot()
         current = rot @ self._closing_local
         current_h = current[:2] / (np.linalg.norm(current[:2]) + 1e-9)
         want = current_h if closing is None else np.asarray(closing, dtype=float)
-        if not keep_sign and float(np.dot(want, current_h)) < 0:
+        if float(np.dot(want, current_h)) < 0:
             want = -want
         desired = _down_rotation(self._closing_local, np.r_[want, 0.0])
         return _axis_angle(desired @ rot.T)
