@@ -67,7 +67,6 @@ def plus_path(out: str | Path, suite: str, task_name: str) -> Path:
 
 def run_job(job: AnnotateJob) -> dict:
     """Annotate the first `per_task` demos of one source file; returns counts and seconds."""
-    import h5py
 
     with demo_file.open_h5(job.source) as src:
         task = demo_file.task_of_file(src)
@@ -87,7 +86,8 @@ def run_job(job: AnnotateJob) -> dict:
     inner = env.env
     table = object_table(inner, inner.parsed_problem)
     start = time.perf_counter()
-    with h5py.File(path, "a") as out:
+    # The output file is opened per episode, so a training run may read finished episodes meanwhile.
+    with demo_file.open_h5(path, "a") as out:
         out.attrs.update(
             suite=task.suite,
             task_name=task.name,
@@ -97,13 +97,14 @@ def run_job(job: AnnotateJob) -> dict:
             objects=json.dumps(list(table.names)),
             relevant=json.dumps(list(table.relevant)),
         )
-        data = out.require_group("data")
-        for key in todo:
-            # Read one demo and let go of the file: `slotvla demos` may still be appending to it.
-            with demo_file.open_h5(job.source) as src:
-                demo = {k: np.asarray(src["data"][key][k]) for k in ("actions", "states")}
-                init_index = int(src["data"][key].attrs.get("init_index", -1))
-            frames = annotate_demo(env, demo, table.lut, len(table.names), job.camera)
+    for key in todo:
+        # Read one demo and let go of the file: `slotvla demos` may still be appending to it.
+        with demo_file.open_h5(job.source) as src:
+            demo = {k: np.asarray(src["data"][key][k]) for k in ("actions", "states")}
+            init_index = int(src["data"][key].attrs.get("init_index", -1))
+        frames = annotate_demo(env, demo, table.lut, len(table.names), job.camera)
+        with demo_file.open_h5(path, "a") as out:
+            data = out.require_group("data")
             if key in data:  # an interrupted earlier try
                 del data[key]
             write_episode(data.create_group(key), frames)
@@ -111,10 +112,9 @@ def run_job(job: AnnotateJob) -> dict:
             g.attrs.update(source=str(job.source), source_demo=key, frames=len(frames["actions"]))
             g.attrs["init_index"] = init_index
             g.attrs["complete"] = True  # set last: a crash before this re-does the demo
-            out.flush()
-            result["demos"] += 1
-            result["frames"] += len(frames["actions"])
-            _emit(("demo", task.name, len(frames["actions"])))
+        result["demos"] += 1
+        result["frames"] += len(frames["actions"])
+        _emit(("demo", task.name, len(frames["actions"])))
     result["seconds"] = time.perf_counter() - start
     env.close()
     return result
@@ -163,8 +163,6 @@ def complete_demos(path: Path) -> set[str]:
     """Episode keys of a LIBERO+ file that were written to the end."""
     if not path.exists():
         return set()
-    import h5py
-
-    with h5py.File(path, "r") as f:
+    with demo_file.open_h5(path, "r") as f:
         data = f.get("data", {})
         return {k for k in data if data[k].attrs.get("complete", False)}

@@ -66,7 +66,8 @@ class LiberoPlusWindows(Dataset):
         self.episodes: list[_Episode] = []
         most = 0
         for f in files:
-            with h5py.File(f, "r") as h:
+            # No lock: `slotvla annotate` may be appending other episodes; only complete ones are read.
+            with h5py.File(f, "r", locking=False) as h:
                 objects = json.loads(h.attrs["objects"])
                 relevant = tuple(json.loads(h.attrs["relevant"]))
                 most = max(most, len(objects))
@@ -98,7 +99,7 @@ class LiberoPlusWindows(Dataset):
         if path not in self._handles:
             import h5py
 
-            self._handles[path] = h5py.File(path, "r")
+            self._handles[path] = h5py.File(path, "r", locking=False)
         return self._handles[path]
 
     def __getitem__(self, i: int) -> dict:

@@ -121,3 +121,18 @@ def task_of_file(f):
         if task.bddl_file == bddl.name:
             return task
     raise ValueError(f"bddl_file_name {str(bddl)!r}: no task of suite {suite!r} has that BDDL file")
+
+
+def copy_demos(src: str | os.PathLike, dst: str | os.PathLike, first: int) -> int:
+    """Copy a demo file with only its first `first` demos (all attrs, the `tries` record included).
+
+    For shipping a small, replayable sample; returns the number of demos copied.
+    """
+    Path(dst).parent.mkdir(parents=True, exist_ok=True)
+    with open_h5(src, "r") as s, open_h5(dst, "w") as d:
+        data = d.create_group("data")
+        data.attrs.update(dict(s["data"].attrs))
+        keys = demo_keys(s)[:first]
+        for key in keys:
+            s.copy(s["data"][key], data, name=key)
+    return len(keys)
