@@ -55,3 +55,8 @@ def test_demo_file_layout_and_resume(tmp_path):
     assert again["new_tries"] == 0
     rows = success_table(tmp_path)
     assert rows[0]["task"] == task.name and rows[0]["succeeded"] == rows[0]["tried"] == 1
+    sample = tmp_path / "sample" / path.name
+    assert demo_file.copy_demos(path, sample, first=5) == 1
+    assert demo_file.tries(sample) == demo_file.tries(path)
+    with h5py.File(sample, "r") as f, h5py.File(path, "r") as g:
+        assert np.array_equal(f["data/demo_0/states"][:], g["data/demo_0/states"][:])
