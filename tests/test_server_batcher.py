@@ -65,7 +65,7 @@ def test_max_batch_splits_and_explanations_go_to_who_asked(policy):
     obs = [inputs(policy, 10 + i) for i in range(5)]
     sizes: list[int] = []
     batcher = DynamicBatcher(
-        policy, max_batch=2, max_delay_s=30.0, expected=lambda: 5, on_batch=lambda n, s: sizes.append(n)
+        policy, max_batch=2, max_delay_s=0.2, expected=lambda: 5, on_batch=lambda n, s: sizes.append(n)
     )
 
     async def go():
