@@ -13,7 +13,8 @@ import numpy as np
 from slotvla.libero.protocol import DUMMY_ACTION
 
 
-def _env_steps_per_s(make_env_fn, init_state: np.ndarray, steps: int, warmup: int = 10) -> float:
+def _env_steps_per_s(make_env_fn, init_state: np.ndarray, steps: int, warmup: int = 10) -> tuple[float, float]:
+    """(steps per wall second, steps per CPU second of this process, render threads included)."""
     env = make_env_fn()
     try:
         env.reset()
@@ -21,10 +22,10 @@ def _env_steps_per_s(make_env_fn, init_state: np.ndarray, steps: int, warmup: in
         action = np.asarray(DUMMY_ACTION, dtype=np.float64)
         for _ in range(warmup):
             env.step(action)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             env.step(action)
-        return steps / (time.perf_counter() - t0)
+        return steps / (time.perf_counter() - t0), steps / (time.process_time() - c0)
     finally:
         env.close()
 
@@ -34,7 +35,8 @@ def camera_bench(suite: str, task_num: int, cameras: tuple[str, ...], image_size
     """One process: env steps/s rendering only `cameras` against LIBERO's default two-camera env.
 
     The two are measured alternately, `repeats` times each, and the best of each is kept, so that a
-    neighbour's burst of CPU use on this shared machine hurts neither side more than the other.
+    neighbour's burst of CPU use on this shared machine hurts neither side more than the other. Steps
+    per CPU second (this process's CPU time) are given too: they hardly depend on such neighbours.
     """
     from slotvla.libero.env import initial_states, make_env, parse_task_list
     from slotvla.libero.setup import prepare_libero_process
@@ -51,14 +53,20 @@ def camera_bench(suite: str, task_num: int, cameras: tuple[str, ...], image_size
         # LIBERO's own default: agentview + robot0_eye_in_hand at 128x128.
         default.append(_env_steps_per_s(lambda: OffScreenRenderEnv(bddl_file_name=task.bddl_path),
                                         init, steps))
+    wall_mine, wall_default = max(w for w, _ in mine), max(w for w, _ in default)
+    cpu_mine, cpu_default = max(c for _, c in mine), max(c for _, c in default)
     return {
         "task": task.name, "steps": steps, "repeats": repeats,
         "policy_cameras": list(cameras), "image_size": image_size,
-        "policy_env_steps_per_s": round(max(mine), 2),
+        "policy_env_steps_per_s": round(wall_mine, 2),
         "default_cameras": ["agentview", "robot0_eye_in_hand"], "default_image_size": 128,
-        "default_env_steps_per_s": round(max(default), 2),
-        "ratio": round(max(mine) / max(default), 3),
-        "each_run": {"policy": [round(x, 2) for x in mine], "default": [round(x, 2) for x in default]},
+        "default_env_steps_per_s": round(wall_default, 2),
+        "ratio": round(wall_mine / wall_default, 3),
+        "policy_env_steps_per_cpu_s": round(cpu_mine, 2),
+        "default_env_steps_per_cpu_s": round(cpu_default, 2),
+        "ratio_cpu": round(cpu_mine / cpu_default, 3),
+        "each_run_env_steps_per_s": {"policy": [round(w, 2) for w, _ in mine],
+                                     "default": [round(w, 2) for w, _ in default]},
         "goal": 1.4,
     }
 

@@ -68,7 +68,8 @@ def _report(result: dict) -> str:
         lines.append(f"cameras: {'+'.join(c['policy_cameras'])} {c['image_size']}px "
                      f"{c['policy_env_steps_per_s']} steps/s vs LIBERO default "
                      f"{'+'.join(c['default_cameras'])} 128px {c['default_env_steps_per_s']} steps/s: "
-                     f"{c['ratio']}x (goal >= {c['goal']}x)")
+                     f"{c['ratio']}x (goal >= {c['goal']}x); per CPU second {c['policy_env_steps_per_cpu_s']} "
+                     f"vs {c['default_env_steps_per_cpu_s']}: {c['ratio_cpu']}x")
     if "served" in result:
         s = result["served"]
         lat = s["served"]["policy_latency_ms"]
@@ -113,9 +114,11 @@ def _measure(args: argparse.Namespace, result: dict) -> None:
         result["model"] = {"variant": str(info.variant), "cameras": list(info.cameras),
                            "image_size": int(info.image_size)}
         if args.what in ("all", "cameras"):
+            print("measuring env steps/s: policy cameras vs LIBERO's two ...", file=sys.stderr)
             result["cameras"] = camera_bench(args.suite, int(args.tasks.split(",")[0].split("-")[0]),
                                              tuple(info.cameras), int(info.image_size), args.camera_steps,
                                              args.repeats)
         if args.what in ("all", "served"):
+            print(f"measuring env steps/s: served vs zero action, {args.workers} workers ...", file=sys.stderr)
             result["served"] = throughput_bench(target, args.suite, args.tasks, args.trials, args.max_steps,
                                                 args.workers, args.inflight, args.repeats)
