@@ -63,7 +63,7 @@ class EpisodeVideo:
         self.folder.mkdir(parents=True, exist_ok=True)
         name = video_name(job.task_num, job.task.name, job.trial, success)
         tmp = self.folder / f".{name}.tmp.mp4"
-        with imageio.get_writer(tmp, fps=self.fps, codec="libx264", quality=7, macro_block_size=1) as w:
+        with imageio.get_writer(str(tmp), fps=self.fps, codec="libx264", quality=7, macro_block_size=1) as w:
             for frame in self.frames:
                 w.append_data(frame)
         os.replace(tmp, self.folder / name)
