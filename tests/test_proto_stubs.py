@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import importlib.util
 import re
 import subprocess
@@ -31,6 +32,10 @@ def _load_generator():
 
 def test_committed_stubs_match_a_fresh_generation(tmp_path):
     pytest.importorskip("grpc_tools")
+    made_by = re.search(r"GRPC_GENERATED_VERSION = '([^']+)'", (STUBS / "policy_pb2_grpc.py").read_text()).group(1)
+    installed = importlib.metadata.version("grpcio-tools")
+    if installed != made_by:  # another generator may format differently; the descriptor test still runs
+        pytest.skip(f"stubs were made by grpcio-tools {made_by}, this is {installed}")
     _load_generator().generate(tmp_path)
     for name in GENERATED:
         committed = (STUBS / name).read_text()
