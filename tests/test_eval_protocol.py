@@ -109,3 +109,35 @@ def test_killed_run_resumes_without_repeating_or_losing_episodes(tmp_path):
     assert after[: len(before)] == before
     assert sorted(x["trial"] for x in after) == [0, 1, 2, 3]  # each episode exactly once
     assert summary["overall"]["episodes"] == 4 and summary["complete"]
+
+
+def test_crashed_worker_process_is_replaced_and_its_episode_retried(tmp_path):
+    import threading
+
+    from slotvla_eval.backends import ProcessWorker
+
+    worker = WorkerConfig(policy=PolicyConfig(kind="zero"), inflight=1, max_policy_steps=60)
+    handles = []
+
+    def make(wid):
+        handles.append(ProcessWorker(worker, wid))
+        return handles[-1]
+
+    def kill_after_first_episode():
+        log = tmp_path / "episodes.jsonl"
+        give_up = time.monotonic() + 240
+        while not (log.exists() and read_jsonl(log)) and time.monotonic() < give_up:
+            time.sleep(0.1)
+        os.kill(handles[0].process.pid, signal.SIGKILL)  # mid-way through its second episode
+
+    killer = threading.Thread(target=kill_after_first_episode, daemon=True)
+    killer.start()
+    cfg = EvalConfig(suite="libero_object", tasks="1", trials=3, workers=1, out=str(tmp_path), worker=worker,
+                     progress=False)
+    summary = run_eval(cfg, make_worker=make, write_plots_files=False)
+    killer.join()
+    records = read_jsonl(tmp_path / "episodes.jsonl")
+    crashed = [r for r in records if r["error"]]
+    assert len(crashed) == 1 and crashed[0]["error"].startswith("worker crashed: worker process exited")
+    assert crashed[0]["attempt"] == 0 and len(handles) == 2
+    assert summary["overall"]["episodes"] == 3 and summary["overall"]["errors"] == 0

@@ -91,7 +91,9 @@ class ProcessWorker:
         self.mailbox = PipeMailbox(self.conn)
 
     def send(self, msg: dict) -> None:
-        self.mailbox.send(msg)
+        # A dead process's pipe refuses writes; `dead()` reports it and its jobs are retried.
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self.mailbox.send(msg)
 
     def poll(self) -> list[dict]:
         try:
