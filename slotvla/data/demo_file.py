@@ -69,8 +69,9 @@ def init_file(path: Path, task, env_kwargs: dict) -> None:
         data.attrs["macros_image_convention"] = "opengl"
 
 
-def tries(path: Path) -> dict[int, tuple[bool, int]]:
+def tries(path: str | os.PathLike) -> dict[int, tuple[bool, int]]:
     """Every initial state tried so far: init_index -> (success, steps)."""
+    path = Path(path)
     if not path.exists():
         return {}
     with _open(path, "r") as f:

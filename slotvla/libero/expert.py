@@ -29,6 +29,7 @@ OPEN, CLOSE = -1.0, 1.0
 # OSC_POSE maps an action of 1.0 to 0.05 m and 0.5 rad of set-point motion (the controller's output_max).
 POS_SCALE, ROT_SCALE = 0.05, 0.5
 MAX_GRASP_WIDTH = 0.075  # the Panda's fingers open to about 8 cm
+STALL_STEPS = 12  # a waypoint is given up when the hand came less than 2 mm closer in this many steps
 
 
 @dataclass(frozen=True)
@@ -119,9 +120,8 @@ class ScriptedExpert:
             yield from self._open_drawer(OpenDrawer(step.target))
         for _ in range(self.config.retries + 1):
             held = yield from self._pick(step.obj)
-            if held:
-                break
-        yield from self._place(step)
+            if held and (yield from self._place(step)):
+                return
 
     def _pick(self, obj: str):
         """Grasp `obj` from above and lift it; returns whether it came up with the hand."""
@@ -141,15 +141,22 @@ class ScriptedExpert:
         yield from self._move(lift, CLOSE, closing, tol=0.02)
         return sc.box(obj).lo[2] > z0 + 0.03 and sc.finger_gap() > 0.002
 
-    def _place(self, step: PickPlace) -> Iterator[np.ndarray]:
+    def _place(self, step: PickPlace):
+        """Carry the held object over the target, lower and release it; False if it slipped on the way."""
         cfg, sc = self.config, self.scene
         self.phase = f"place {step.obj} {step.relation} {step.target}"
         target_xy, target_top = self._target_point(step)
         below = sc.eef_pos()[2] - sc.box(step.obj).lo[2]  # hand height above the held object's bottom
         carry_z = max(sc.eef_pos()[2], target_top + cfg.clearance + below)
+        grip = sc.eef_pos() - sc.body_pos(step.obj)  # the held object's offset from the hand
         yield from self._move(np.r_[sc.eef_pos()[:2], carry_z], CLOSE, None, tol=0.02)
         for _ in range(cfg.waypoint_steps * 2):
             offset = sc.eef_pos()[:2] - sc.body_pos(step.obj)[:2]
+            if np.linalg.norm(sc.eef_pos() - sc.body_pos(step.obj) - grip) > 0.04:
+                # Dropped: the object no longer moves with the hand (chasing it would run away).
+                for _ in range(cfg.open_steps):
+                    yield self._hold(OPEN)
+                return False
             goal = np.r_[target_xy + offset, carry_z]
             if np.linalg.norm(goal - sc.eef_pos()) < cfg.tol:
                 break
@@ -163,6 +170,7 @@ class ScriptedExpert:
         for _ in range(cfg.open_steps):
             yield self._hold(OPEN)
         yield from self._move(sc.eef_pos() + np.r_[0, 0, 0.08], OPEN, None, tol=0.02)
+        return True
 
     def _open_drawer(self, step: OpenDrawer) -> Iterator[np.ndarray]:
         # Tried: from above the cabinet's top and the next handle leave no room for a finger behind the
@@ -182,11 +190,7 @@ class ScriptedExpert:
         sc = self.scene
         if "bowl" in obj:
             # A bowl is grasped by its rim: one finger inside, one outside, closing along the radius.
-            center = box.center[:2]
-            radial = sc.eef_pos()[:2] - center
-            radial = radial / (np.linalg.norm(radial) + 1e-9)
-            radius = min(box.size[0], box.size[1]) / 2
-            return center + radial * (radius - 0.015), radial
+            return self._rim_grasp(obj, box)
         ext, rot = sc.local_extents(obj)
         horizontal = [i for i in range(3) if abs(rot[2, i]) < 0.7]
         if not horizontal:
@@ -194,6 +198,30 @@ class ScriptedExpert:
         i = min(horizontal, key=lambda k: ext[k])
         axis = rot[:2, i] / (np.linalg.norm(rot[:2, i]) + 1e-9)
         return box.center[:2], axis
+
+    def _rim_grasp(self, obj: str, box) -> tuple[np.ndarray, np.ndarray]:
+        """The rim point to grasp and the radial closing axis: the side nearest the hand whose outer
+        finger has a free way down (a drawer wall or a neighbour can stand right beside a bowl)."""
+        cfg, sc = self.config, self.scene
+        center = box.center[:2]
+        radius = min(box.size[0], box.size[1]) / 2
+        toward_hand = sc.eef_pos()[:2] - center
+        base = np.arctan2(toward_hand[1], toward_hand[0])
+        z_lo = max(box.hi[2] - cfg.grasp_depth, box.lo[2] + cfg.floor_clearance) - 0.01
+        z_hi = box.hi[2] + cfg.approach_height
+        best = None
+        for k in range(12):  # 0, +30, -30, +60, ... degrees from the hand's side
+            angle = base + np.deg2rad(30 * ((k + 1) // 2) * (1 if k % 2 else -1))
+            radial = np.array([np.cos(angle), np.sin(angle)])
+            outer = center + radial * (radius + 0.025)  # where the outside finger goes down
+            side = np.array([-radial[1], radial[0]]) * 0.01  # the finger is about 2 cm wide
+            spots = (outer - side, outer, outer + side)
+            free = all(sc.first_hit(np.r_[p, z_hi], np.r_[p, z_lo], exclude=obj) is None for p in spots)
+            if free:
+                best = radial
+                break
+        radial = best if best is not None else toward_hand / (np.linalg.norm(toward_hand) + 1e-9)
+        return center + radial * (radius - 0.015), radial
 
     def _target_point(self, step: PickPlace) -> tuple[np.ndarray, float]:
         """The target's xy (where the object's body goes) and the height of its top surface."""
@@ -219,9 +247,15 @@ class ScriptedExpert:
 
     # --- control ---------------------------------------------------------------------------------
     def _move(self, goal: np.ndarray, gripper: float, closing, tol: float | None = None):
+        """Step toward `goal` until within `tol`, or until the hand stalls (blocked by contact or reach)."""
         tol = self.config.tol if tol is None else tol
+        errors: list[float] = []
         for _ in range(self.config.waypoint_steps):
-            if np.linalg.norm(goal - self.scene.eef_pos()) < tol:
+            err = float(np.linalg.norm(goal - self.scene.eef_pos()))
+            if err < tol:
+                return
+            errors.append(err)
+            if len(errors) > STALL_STEPS and errors[-STALL_STEPS - 1] - err < 0.002:
                 return
             yield self._toward(goal, gripper, closing)
 

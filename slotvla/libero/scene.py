@@ -118,6 +118,31 @@ class Scene:
         """Position of a one-dof joint (a drawer's slide, a knob's hinge)."""
         return float(self.sim.data.qpos[self.sim.model.get_joint_qpos_addr(joint_name)])
 
+    def first_hit(self, start: np.ndarray, end: np.ndarray, exclude: str | None = None) -> float | None:
+        """Fraction of the way from `start` to `end` where the segment first meets a geom, or None.
+
+        The robot's own geoms are looked through (the hand may hang over the spot it will go to), and
+        so is the body `exclude` (the object about to be grasped).
+        """
+        import mujoco
+
+        model, data = self._model, self.sim.data._data if hasattr(self.sim.data, "_data") else self.sim.data
+        vec = np.asarray(end, dtype=np.float64) - np.asarray(start, dtype=np.float64)
+        length = float(np.linalg.norm(vec))
+        skip = self.env.obj_body_id[exclude] if exclude else -1
+        done, point = 0.0, np.asarray(start, dtype=np.float64).copy()
+        for _ in range(8):
+            geom = np.array([-1], dtype=np.int32)
+            dist = mujoco.mj_ray(model, data, point, vec / length, None, 1, skip, geom)
+            if geom[0] < 0 or done + dist > length:
+                return None
+            body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[geom[0]])) or ""
+            if not body.startswith(("robot", "gripper", "mount")):
+                return (done + dist) / length
+            done += dist + 1e-4  # look past the robot's own geom
+            point = np.asarray(start) + vec / length * done
+        return None
+
     def site_pos(self, name: str) -> np.ndarray:
         """(3,) world position of a named site (LIBERO regions are sites)."""
         return np.array(self.sim.data.get_site_xpos(name))
