@@ -17,6 +17,9 @@ import numpy as np
 
 from slotvla.data.instances import ROBOT
 
+# The paper's column order: L-Object, L-Goal, L-Spatial, L-Long.
+_PAPER_ORDER = {"libero_object": 0, "libero_goal": 1, "libero_spatial": 2, "libero_10": 3, "libero_90": 4}
+
 KEYS = ("tasks", "object_layouts", "objects", "tr_objects_min", "tr_objects_max", "frames", "bboxes", "tr_bboxes")
 
 
@@ -64,7 +67,7 @@ def suite_stats(root: str | Path) -> dict[str, dict]:
                 a["tr_bboxes"] += int(valid[:, relevant].sum())
                 a["episodes"] += 1
     out = {}
-    for suite, a in sorted(acc.items()):
+    for suite, a in sorted(acc.items(), key=lambda kv: _PAPER_ORDER.get(kv[0], len(_PAPER_ORDER))):
         out[suite] = {
             "tasks": len(a["tasks"]),
             "object_layouts": len(a["layouts"]),
