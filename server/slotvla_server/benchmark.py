@@ -359,6 +359,10 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
             result.update(
                 inprocess_throughput_steps_per_s=round(inproc, 2),
                 serving_efficiency=round(best["throughput"] / inproc, 3),
+                # each repeat's own ratio (its two halves ran back to back, under similar load); median
+                serving_efficiency_paired_median=round(
+                    float(np.median([one["throughput"] / one["inprocess"] for one in repeats])), 3
+                ),
                 inprocess_latency_ms_p50=round(p50_1, 3),
                 # meaningful with --episodes 1: what gRPC, decoding and the batcher add to one step
                 grpc_minus_inprocess_p50_ms=round(result["latency_ms"]["p50"] - p50_1, 3),
@@ -366,6 +370,7 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
                     {
                         "throughput_steps_per_s": round(one["throughput"], 2),
                         "inprocess_throughput_steps_per_s": round(one["inprocess"], 2),
+                        "serving_efficiency": round(one["throughput"] / one["inprocess"], 3),
                         "latency_ms_p50": round(float(np.percentile([r[0] for r in one["records"]], 50)), 3),
                         "inprocess_latency_ms_p50": round(float(np.percentile(one["lat1"], 50)), 3),
                     }

@@ -72,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
             "throughput_steps_per_s",
             "inprocess_throughput_steps_per_s",
             "serving_efficiency",
+            "serving_efficiency_paired_median",
             "inprocess_latency_ms_p50",
             "grpc_minus_inprocess_p50_ms",
             "mean_batch_size",
