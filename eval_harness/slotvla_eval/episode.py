@@ -149,6 +149,10 @@ class EpisodeRun:
         else:
             self._request()
 
+    def abort(self) -> None:
+        """Stop without a record (the worker is shutting down): cancel the call, end the session."""
+        self._close_policy()
+
     def _close_policy(self) -> None:
         if self.pending is not None:
             self.pending.cancel()

@@ -174,7 +174,7 @@ def worker_loop(
     finally:
         for slot in slots:
             if slot.run is not None:
-                slot.run._close_policy()
+                slot.run.abort()
             slot.close_env()
         if executor is not None:
             executor.shutdown(wait=False, cancel_futures=True)
