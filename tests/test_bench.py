@@ -32,6 +32,7 @@ def test_bench_writes_the_documented_json(checkpoint, tmp_path):
         assert key in r, key
     assert (r["episodes"], r["steps"], r["total_steps"]) == (3, 4, 12)
     assert r["latency_ms"]["p50"] <= r["latency_ms"]["p90"] <= r["latency_ms"]["p99"]
+    assert 0 < r["overhead_ms"]["p50"] < r["latency_ms"]["p50"]
     assert 1 <= r["mean_batch_size"] <= 3
     assert r["serving_efficiency"] == pytest.approx(
         r["throughput_steps_per_s"] / r["inprocess_throughput_steps_per_s"], rel=0.01

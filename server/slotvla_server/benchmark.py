@@ -337,6 +337,8 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
             "latency_ms": percentiles(rtt),
             "queue_ms": percentiles([r[2] for r in records]),
             "inference_ms": percentiles([r[3] for r in records]),
+            # per call: round trip minus batcher wait minus model step = client, wire and server code
+            "overhead_ms": percentiles([r[0] - r[2] - r[3] for r in records]),
             "throughput_steps_per_s": round(best["throughput"], 2),
             "mean_batch_size": round(float(np.mean(sizes)), 2),
             "model_steps": len(_batches_used(sizes)),
