@@ -70,6 +70,17 @@ def percentiles(values_ms, qs=(50, 90, 99)) -> dict[str, float]:
     return out
 
 
+def _die_with_parent() -> None:
+    """In the child (Linux): get SIGTERM when the bench process dies, so a killed run leaves no server."""
+    import contextlib
+    import ctypes
+    import signal
+
+    # without libc's prctl, stop() still ends the server on a normal exit
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # 1 = PR_SET_PDEATHSIG
+
+
 class LocalServer:
     """`slotvla serve` in a child process on free ports; stopped with SIGTERM (a graceful drain)."""
 
@@ -95,7 +106,8 @@ class LocalServer:
             *extra_args,
         ]
         self._log = open(self.log_path, "w")  # noqa: SIM115  (closed in stop())
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT)
+        preexec = _die_with_parent if sys.platform.startswith("linux") else None
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=preexec)
         self.port = self.metrics_port = self.pid = None
 
     def wait_ready(self, timeout_s: float = 180.0) -> LocalServer:
