@@ -222,27 +222,24 @@ def test_ended_episode_is_not_found(client, policy):
 
 def test_episode_limit_and_idle_ttl(policy):
     obs = frames(policy, 1, seed=11)[0]
-    settings = _settings(max_episodes=2, idle_ttl_s=0.6, sweep_interval_s=0.1)
+    settings = _settings(max_episodes=2, idle_ttl_s=2.0, sweep_interval_s=0.1)
     with ServerThread(policy, settings) as srv, PolicyClient(srv.target, timeout_s=30) as c:
         a = c.start_episode(INSTRUCTION)
-        c.start_episode(INSTRUCTION)
+        b = c.start_episode(INSTRUCTION)
         with pytest.raises(PolicyError) as err:
             c.start_episode(INSTRUCTION)
         assert err.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED
         assert "maximum of 2 live episodes" in err.value.details
         a.end()  # frees its place
         c.start_episode(INSTRUCTION).act(*obs)
-        # idle episodes expire: after the TTL every one of them is NOT_FOUND
-        expired = c.start_episode(INSTRUCTION) if len(srv.server.store) < 2 else None
-        deadline = time.monotonic() + 30
+        # idle episodes expire: the sweeper ends them after the TTL, and then they are NOT_FOUND
+        deadline = time.monotonic() + 60
         while len(srv.server.store) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert len(srv.server.store) == 0
-        assert srv.server.metrics.evictions._value.get() >= 2
-        probe = expired or a
-        probe.ended = False
+        assert srv.server.metrics.evictions._value.get() == 2
         with pytest.raises(PolicyError) as err:
-            probe.act(*obs)
+            b.act(*obs)
         assert err.value.code == grpc.StatusCode.NOT_FOUND
 
 
