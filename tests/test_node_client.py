@@ -24,7 +24,7 @@ TOKEN = "node-test-token"
 def node_modules():
     """npm packages as pinned by package-lock.json (installed once; node_modules is not committed)."""
     if shutil.which("node") is None or shutil.which("npm") is None:
-        pytest.skip("node and npm are needed for the Node.js client test")
+        pytest.fail("node and npm are needed for the Node.js client test (CI has both)")
     marker = NODE_DIR / "node_modules" / "@grpc" / "grpc-js" / "package.json"
     if not marker.exists():
         subprocess.run(

@@ -31,11 +31,10 @@ def _load_generator():
 
 
 def test_committed_stubs_match_a_fresh_generation(tmp_path):
-    pytest.importorskip("grpc_tools")
     made_by = re.search(r"GRPC_GENERATED_VERSION = '([^']+)'", (STUBS / "policy_pb2_grpc.py").read_text()).group(1)
     installed = importlib.metadata.version("grpcio-tools")
-    if installed != made_by:  # another generator may format differently; the descriptor test still runs
-        pytest.skip(f"stubs were made by grpcio-tools {made_by}, this is {installed}")
+    # the dev extra pins the generator, so that its formatting cannot pass for drift
+    assert installed == made_by, f"stubs were made by grpcio-tools {made_by}, this is {installed}: see pyproject dev"
     _load_generator().generate(tmp_path)
     for name in GENERATED:
         committed = (STUBS / name).read_text()

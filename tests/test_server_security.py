@@ -73,7 +73,7 @@ def test_right_token_works_and_health_needs_none(token_server, policy):
 def certificate(tmp_path_factory):
     """A self-signed certificate for localhost and 127.0.0.1, made with the openssl command."""
     if shutil.which("openssl") is None:
-        pytest.skip("the openssl command is needed to make a test certificate")
+        pytest.fail("the openssl command is needed to make a test certificate")
     d = tmp_path_factory.mktemp("tls")
     cert, key = d / "server.crt", d / "server.key"
     subprocess.run(
