@@ -46,8 +46,10 @@ def resolve_checkpoint(explicit: str | None) -> Path:
 def start_server(checkpoint: Path, ready_file: Path, timeout_s: float = 180.0) -> tuple[subprocess.Popen, dict]:
     """`slotvla serve` on free ports; returns once it has written its ready file (health SERVING)."""
     server = subprocess.Popen(
+        # One torch thread: the server shares this machine's cores with the simulator workers, and two
+        # processes each spinning several OpenMP threads on the same cores slow each other down.
         slotvla("serve", "--checkpoint", str(checkpoint), "--host", "127.0.0.1", "--port", "0",
-                "--metrics-port", "0", "--ready-file", str(ready_file))
+                "--metrics-port", "0", "--torch-threads", "1", "--ready-file", str(ready_file))
     )  # fmt: skip
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
