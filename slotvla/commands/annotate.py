@@ -27,7 +27,8 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from slotvla.data.annotate import AnnotateJob, _init_worker, run_job
+    from slotvla.data.annotate import AnnotateJob, run_job
+    from slotvla.data.pool_events import children_cpu_s, init_worker
 
     root = Path(args.demos)
     files = [root] if root.is_file() else sorted(root.glob("*/*_demo.hdf5"))
@@ -42,8 +43,8 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(total=len(jobs) * args.per_task, desc="annotate", unit="demo", file=sys.stderr)
     frames = 0
     start = time.perf_counter()
-    cpu0 = _children_cpu_s()
-    with ctx.Pool(max(1, args.workers), initializer=_init_worker, initargs=(queue,)) as pool:
+    cpu0 = children_cpu_s()
+    with ctx.Pool(max(1, args.workers), initializer=init_worker, initargs=(queue,)) as pool:
         pending = pool.map_async(run_job, jobs, chunksize=1)
         while True:
             while not queue.empty():
@@ -59,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         pool.close()
         pool.join()  # reaped workers count in RUSAGE_CHILDREN
     bar.close()
-    cpu = _children_cpu_s() - cpu0
+    cpu = children_cpu_s() - cpu0
     wall = time.perf_counter() - start
     new_frames = sum(r["frames"] for r in results)
     summary = {
@@ -84,11 +85,3 @@ def run(args: argparse.Namespace) -> int:
               f"({summary['frames_per_s']} frames/s, {args.workers} workers; "
               f"{summary['cpu_s_per_frame']} CPU s per frame)")
     return 0
-
-
-def _children_cpu_s() -> float:
-    """CPU seconds (user + system) used by finished child processes: the cost free of other load."""
-    import resource
-
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime

@@ -28,7 +28,8 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from slotvla.data.demos import DemoJob, _init_worker, run_job, success_table, write_table
+    from slotvla.data.demos import DemoJob, run_job, success_table, write_table
+    from slotvla.data.pool_events import children_cpu_s, init_worker
     from slotvla.libero.env import parse_task_list
 
     with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints; stdout is for --json
@@ -43,8 +44,8 @@ def run(args: argparse.Namespace) -> int:
     counted: dict[str, int] = {}
     results = []
     start = time.perf_counter()
-    cpu0 = _children_cpu_s()
-    with ctx.Pool(max(1, args.workers), initializer=_init_worker, initargs=(queue,)) as pool:
+    cpu0 = children_cpu_s()
+    with ctx.Pool(max(1, args.workers), initializer=init_worker, initargs=(queue,)) as pool:
         pending = pool.map_async(run_job, jobs, chunksize=1)
         while True:
             while not queue.empty():
@@ -63,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         pool.close()
         pool.join()  # reaped workers count in RUSAGE_CHILDREN
     bar.close()
-    cpu = _children_cpu_s() - cpu0
+    cpu = children_cpu_s() - cpu0
     wall = time.perf_counter() - start
     rows = success_table(args.out, args.first)
     write_table(rows, Path(args.out) / "expert_success.json")
@@ -95,11 +96,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"{new} new demos in {wall:.0f} s ({summary['demos_per_hour']} demos/hour, {args.workers} workers; "
               f"{summary['cpu_s_per_try']} CPU s per try)")
     return 0
-
-
-def _children_cpu_s() -> float:
-    """CPU seconds (user + system) used by finished child processes: the cost free of other load."""
-    import resource
-
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime

@@ -29,6 +29,7 @@ import numpy as np
 from slotvla.data import demo_file
 from slotvla.data.instances import boxes_from_ids, merge_segmentation, object_table
 from slotvla.data.noop import kept_frames
+from slotvla.data.pool_events import emit
 
 IMAGE_CHUNK = 1  # frames per HDF5 chunk: a window read decompresses only the frames it needs
 
@@ -42,23 +43,6 @@ class AnnotateJob:
     per_task: int  # demos annotated at most (the first ones in the file)
     camera: str = "agentview"
     image_size: int = 128
-
-
-_queue = None
-
-
-def _init_worker(queue) -> None:
-    """Pool initializer: keep the progress queue; the worker's stdout (LIBERO prints) goes to stderr."""
-    import os
-
-    global _queue
-    _queue = queue
-    os.dup2(2, 1)
-
-
-def _emit(event: tuple) -> None:
-    if _queue is not None:
-        _queue.put(event)
 
 
 def plus_path(out: str | Path, suite: str, task_name: str) -> Path:
@@ -77,7 +61,7 @@ def run_job(job: AnnotateJob) -> dict:
     todo = [k for k in keys if k not in done]
     result = {"task": task.name, "suite": task.suite, "demos": 0, "frames": 0, "seconds": 0.0}
     if not todo:
-        _emit(("skip", task.name, len(keys)))
+        emit(("skip", task.name, len(keys)))
         return result
     from slotvla.libero.env import make_env
 
@@ -114,7 +98,7 @@ def run_job(job: AnnotateJob) -> dict:
             g.attrs["complete"] = True  # set last: a crash before this re-does the demo
         result["demos"] += 1
         result["frames"] += len(frames["actions"])
-        _emit(("demo", task.name, len(frames["actions"])))
+        emit(("demo", task.name, len(frames["actions"])))
     result["seconds"] = time.perf_counter() - start
     env.close()
     return result

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from slotvla.data import demo_file
+from slotvla.data.pool_events import emit
 
 # Only the arguments of make_env that change the physics; replay builds the same env from these.
 ENV_KWARGS: dict = {"controller": "OSC_POSE", "control_freq": 20}
@@ -30,26 +31,6 @@ class DemoJob:
     max_tries: int  # initial states tried at most (the suites have 50)
 
 
-_queue = None  # progress events from this worker to the parent (set by the pool initializer)
-
-
-def _init_worker(queue) -> None:
-    """Pool initializer: keep the progress queue, and send the worker's stdout to stderr.
-
-    LIBERO and robosuite print to stdout; the parent's stdout is reserved for `--json`.
-    """
-    import os
-
-    global _queue
-    _queue = queue
-    os.dup2(2, 1)
-
-
-def _emit(event: tuple) -> None:
-    if _queue is not None:
-        _queue.put(event)
-
-
 def run_job(job: DemoJob) -> dict:
     """Fill one task's demo file; returns counts for the summary. Runs inside a worker process."""
     from slotvla.data.rollout import run_episode
@@ -64,7 +45,7 @@ def run_job(job: DemoJob) -> dict:
     successes = sum(ok for ok, _ in done.values())
     result = {"task": task.name, "suite": job.suite, "new_tries": 0, "new_demos": 0, "seconds": 0.0}
     if successes >= job.per_task or not todo:
-        _emit(("skip", task.name, job.per_task))
+        emit(("skip", task.name, job.per_task))
         return result
     # No hard reset: rebuilding the MuJoCo model on every reset costs a third of an episode, and
     # set_init_state overwrites the whole simulator state anyway.
@@ -73,7 +54,7 @@ def run_job(job: DemoJob) -> dict:
         expert = ScriptedExpert.for_task(task, env)
     except UnsupportedTask as e:
         env.close()
-        _emit(("skip", task.name, job.per_task))
+        emit(("skip", task.name, job.per_task))
         return result | {"unsupported": str(e)}
     demo_file.init_file(path, task, ENV_KWARGS)
     start = time.perf_counter()
@@ -89,10 +70,10 @@ def run_job(job: DemoJob) -> dict:
         successes += episode.success
         result["new_tries"] += 1
         result["new_demos"] += int(episode.success)
-        _emit(("try", task.name, bool(episode.success)))
+        emit(("try", task.name, bool(episode.success)))
     result["seconds"] = time.perf_counter() - start
     env.close()
-    _emit(("end", task.name, job.per_task))
+    emit(("end", task.name, job.per_task))
     return result
 
 
