@@ -20,7 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from slotvla.libero.articulated import Knob, push_to_region, turn_on_knob
 from slotvla.libero.goals import OpenDrawer, PickPlace, Step, TurnOn, UnsupportedTask, plan_from_goal
+from slotvla.libero.rotations import DOWN, axis_angle, hand_rotation
 from slotvla.libero.scene import Scene
 
 __all__ = ["ExpertConfig", "ScriptedExpert", "UnsupportedTask"]
@@ -62,6 +64,7 @@ class ScriptedExpert:
         self.config = config or ExpertConfig()
         self.scene = Scene(env)
         self._skills: Iterator[np.ndarray] | None = None
+        self._push: set[PickPlace] = set()  # steps whose object is pushed, not carried
         self.phase = "idle"
 
     @classmethod
@@ -70,7 +73,7 @@ class ScriptedExpert:
         inner = env.env if hasattr(env, "env") else env
         plan = plan_from_goal(inner.parsed_problem["goal_state"])
         for step in plan:
-            if isinstance(step, OpenDrawer | TurnOn):
+            if isinstance(step, OpenDrawer):
                 raise UnsupportedTask(f"task {task.name!r}: {type(step).__name__} is not scripted")
             if isinstance(step, PickPlace) and step.obj not in inner.obj_body_id:
                 raise UnsupportedTask(f"task {task.name!r}: object {step.obj!r} has no body to grasp")
@@ -82,10 +85,15 @@ class ScriptedExpert:
                 ext, rot = expert.scene.local_extents(step.obj)
                 widths = [2 * ext[i] for i in range(3) if abs(rot[2, i]) < 0.7]
                 if widths and min(widths) > MAX_GRASP_WIDTH:
-                    raise UnsupportedTask(
-                        f"task {task.name!r}: {step.obj!r} is {min(widths):.2f} m across at its narrowest, "
-                        f"wider than the open gripper ({MAX_GRASP_WIDTH} m); pushing is not scripted"
-                    )
+                    if not (step.relation == "on" and _is_table_region(step.target)):
+                        raise UnsupportedTask(
+                            f"task {task.name!r}: {step.obj!r} is {min(widths):.2f} m across at its narrowest, "
+                            f"wider than the open gripper ({MAX_GRASP_WIDTH} m), and {step.target!r} is not a "
+                            "table region it could be pushed to"
+                        )
+                    expert._push.add(step)  # too wide to grasp: slid along the table instead
+            if isinstance(step, TurnOn):
+                Knob.of(expert.scene, step.fixture)  # raises UnsupportedTask for a fixture without a knob
         return expert
 
     def reset(self, obs=None) -> None:
@@ -104,7 +112,9 @@ class ScriptedExpert:
     # --- plan ------------------------------------------------------------------------------------
     def _run_plan(self) -> Iterator[np.ndarray]:
         for step in self.plan:
-            if isinstance(step, PickPlace):
+            if step in self._push:
+                yield from push_to_region(self, step)
+            elif isinstance(step, PickPlace):
                 yield from self._pick_place(step)
             elif isinstance(step, OpenDrawer):
                 yield from self._open_drawer(step)
@@ -179,10 +189,9 @@ class ScriptedExpert:
         yield  # pragma: no cover
 
     def _turn_on(self, step: TurnOn) -> Iterator[np.ndarray]:
-        # Tried: pushing the knob's pointer round and grasp-and-twist from above; the tick marks around
-        # the dial stop the fingertips a centimetre above the pointer, so the task is declared unsupported.
-        raise UnsupportedTask(f"turning on {step.fixture!r} is not scripted")
-        yield  # pragma: no cover
+        # Not grasped: the tick marks round the dial keep the fingertips above the pointer, so the
+        # closed fingers push the handle's tall end round instead (articulated.turn_on_knob).
+        yield from turn_on_knob(self, step)
 
     # --- geometry --------------------------------------------------------------------------------
     def _grasp_xy_and_axis(self, obj: str, box) -> tuple[np.ndarray, np.ndarray]:
@@ -279,8 +288,8 @@ class ScriptedExpert:
         want = current_h if closing is None else np.asarray(closing, dtype=float)
         if float(np.dot(want, current_h)) < 0:
             want = -want
-        desired = _down_rotation(self._closing_local, np.r_[want, 0.0])
-        return _axis_angle(desired @ rot.T)
+        desired = hand_rotation(self._closing_local, np.r_[want, 0.0], DOWN)
+        return axis_angle(desired @ rot.T)
 
 
 def _is_drawer_region(name: str) -> bool:
@@ -289,26 +298,6 @@ def _is_drawer_region(name: str) -> bool:
     return "cabinet" in name and parts[-1] == "region" and parts[-2] in ("top", "middle", "bottom")
 
 
-def _down_rotation(closing_local: np.ndarray, closing_world: np.ndarray) -> np.ndarray:
-    """A hand rotation whose approach axis (local z) points down and maps closing_local to closing_world."""
-    z_w = np.array([0.0, 0.0, -1.0])
-    c_l = closing_local - closing_local[2] * np.array([0, 0, 1.0])
-    c_l /= np.linalg.norm(c_l) + 1e-9
-    c_w = closing_world / (np.linalg.norm(closing_world) + 1e-9)
-    # Orthonormal frames {c, z x c, z} in both spaces; the rotation maps one onto the other.
-    local = np.stack([c_l, np.cross([0, 0, 1.0], c_l), [0, 0, 1.0]], axis=1)
-    world = np.stack([c_w, np.cross(z_w, c_w), z_w], axis=1)
-    return world @ local.T
-
-
-def _axis_angle(rot: np.ndarray) -> np.ndarray:
-    """(3,) axis-angle of a rotation matrix."""
-    cos = np.clip((np.trace(rot) - 1) / 2, -1.0, 1.0)
-    angle = np.arccos(cos)
-    if angle < 1e-6:
-        return np.zeros(3)
-    v = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
-    if np.pi - angle < 1e-3:  # near 180 degrees the antisymmetric part vanishes
-        axis = np.sqrt(np.clip((np.diag(rot) + 1) / 2, 0, None))
-        return axis * angle
-    return v / (2 * np.sin(angle)) * angle
+def _is_table_region(name: str) -> bool:
+    """A region site drawn on the table (`main_table_stove_front_region`), where a pushed object can go."""
+    return name.endswith("_region") and "table" in name.split("_")[:2]
