@@ -12,6 +12,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from slotvla.libero.goals import PickPlace, TurnOn, UnsupportedTask
+from slotvla.libero.rotations import axis_angle, hand_rotation
 
 CLOSE = 1.0
 FINGERTIP_BELOW_SITE = 0.013  # the closed fingertips reach this far below the grip site (measured)
@@ -183,3 +184,125 @@ def _slow(action: np.ndarray, speed: float) -> np.ndarray:
     out = action.copy()
     out[:3] = np.clip(out[:3], -speed, speed)
     return out
+
+
+# --- drawers ----------------------------------------------------------------------------------------
+DRAWER_PITCH = np.deg2rad(25)  # the hand points into the cabinet and this far down, fingertips first
+DRAWER_PULL_SPEED = 0.35  # of full speed: the drawer's slide is damped (50 N s/m)
+
+
+def open_drawer(expert, step) -> Iterator[np.ndarray]:
+    """Pull a drawer open with the closed fingertips hooked behind its handle bar, from the front.
+
+    From above the fingers find no room behind a bar (the next drawer's handle or the cabinet's top
+    overhangs it), so the hand points into the cabinet, tilted down, lays the fingertips over the bar's
+    back edge, presses down and pulls along the slide axis until LIBERO's `Open` holds with a margin.
+    """
+    sc = expert.scene
+    expert.phase = f"open {step.region}"
+    drawer = Drawer.of(sc, step.region)
+    o = drawer.opening
+    approach = -o * np.cos(DRAWER_PITCH) + np.r_[0, 0, -1.0] * np.sin(DRAWER_PITCH)
+    closing = nearer_closing(expert, approach, np.r_[-o[1], o[0], 0.0])  # across the slide: along the bar
+    tip = drawer.hook_point()
+    site_from_tip = -approach * FINGERTIP_BELOW_SITE
+    front = tip + site_from_tip + o * 0.10 + np.r_[0, 0, 0.03]
+    yield from expert._move(np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], front[2] + 0.05)], CLOSE, None, tol=0.03)
+    yield from _move_pose(expert, front + np.r_[0, 0, 0.05], approach, closing, tol=0.02)
+    yield from _move_pose(expert, front, approach, closing, tol=0.01)
+    yield from _move_pose(expert, tip + site_from_tip + np.r_[0, 0, 0.01], approach, closing, tol=0.006)
+    for _ in range(expert.config.waypoint_steps * 2):
+        if drawer.opened() >= drawer.open_at + 0.01:
+            break
+        aim = drawer.hook_point() + site_from_tip + o * 0.03 + np.r_[0, 0, -0.012]
+        yield _slow(_toward_pose(expert, aim, approach, closing), DRAWER_PULL_SPEED)
+    yield from _move_pose(expert, sc.eef_pos() + o * 0.03 + np.r_[0, 0, 0.06], approach, closing, tol=0.02)
+
+
+class Drawer:
+    """A drawer's slide joint: the opening direction, the handle bar, and how far it is open (m)."""
+
+    def __init__(self, scene, joint: str, open_range: tuple[float, float]):
+        import mujoco
+
+        self.scene, self.joint = scene, joint
+        model, data = scene._model, scene.sim.data
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)
+        self._body = int(model.jnt_bodyid[j])
+        axis = np.asarray(data.xmat[self._body]).reshape(3, 3) @ np.asarray(model.jnt_axis[j])
+        # LIBERO's open range lies on one side of zero; the drawer opens toward that sign along the axis.
+        sign = np.sign(np.mean(open_range))
+        opening = sign * axis
+        self.opening = np.r_[opening[:2], 0.0] / (np.linalg.norm(opening[:2]) + 1e-9)  # (3,) horizontal
+        self._sign = sign
+        self.open_at = float(min(abs(open_range[0]), abs(open_range[1])))  # metres out to count as open
+        self._q0 = self.scene.joint_qpos(joint)
+        geoms = np.flatnonzero(np.asarray(model.geom_bodyid) == self._body)
+        geoms = geoms[np.asarray(model.geom_contype)[geoms] != 0]
+        boxes = [scene._box_of(np.array([g])) for g in geoms]
+        bar = max(boxes, key=lambda b: float(np.dot(b.center, self.opening)))  # the handle stands out most
+        back = min(float(np.dot(c, self.opening)) for c in (bar.lo, bar.hi))
+        lateral = bar.center - np.dot(bar.center, self.opening) * self.opening
+        self._hook0 = np.r_[(lateral + self.opening * (back - 0.006))[:2], bar.hi[2]]  # over the bar's back edge
+        self._body0 = np.array(data.xpos[self._body])
+
+    @classmethod
+    def of(cls, scene, region: str) -> Drawer:
+        """The drawer whose interior is the region site `region`, from LIBERO's site-object joints."""
+        env = scene.env
+        site = env.object_sites_dict.get(region)
+        joints = list(getattr(site, "joints", None) or [])
+        parent = env.get_object(getattr(site, "parent_name", "")) if site is not None else None
+        ranges = None if parent is None else parent.object_properties.get("articulation", {}).get(
+            "default_open_ranges")
+        if len(joints) != 1 or ranges is None:
+            raise UnsupportedTask(f"{region!r} has no single drawer joint with an open range")
+        return cls(scene, joints[0], (float(ranges[0]), float(ranges[1])))
+
+    def opened(self) -> float:
+        """How far the drawer has come out (m, >= 0 when pulled)."""
+        return float(self._sign * self.scene.joint_qpos(self.joint))
+
+    def hook_point(self) -> np.ndarray:
+        """(3,) where the fingertips go: just behind the bar's back edge at its top, as the drawer is now."""
+        moved = np.array(self.scene.sim.data.xpos[self._body]) - self._body0
+        return self._hook0 + moved
+
+
+def _move_pose(expert, goal, approach, closing, tol: float, rot_tol: float = 0.08):
+    """Step toward a position and a tilted hand orientation until both are reached or the hand stalls."""
+    errors: list[float] = []
+    for _ in range(expert.config.waypoint_steps):
+        err = float(np.linalg.norm(goal - expert.scene.eef_pos()))
+        if err < tol and np.linalg.norm(_pose_rot_error(expert, approach, closing)) < rot_tol:
+            return
+        errors.append(err)
+        if len(errors) > 2 * 12 and errors[-25] - err < 0.002 and err < 0.05:
+            return
+        yield _toward_pose(expert, goal, approach, closing)
+
+
+def _toward_pose(expert, goal, approach, closing) -> np.ndarray:
+    from slotvla.libero.expert import POS_SCALE, ROT_SCALE
+
+    cfg = expert.config
+    dpos = np.clip(cfg.pos_gain * (goal - expert.scene.eef_pos()) / POS_SCALE, -cfg.max_speed, cfg.max_speed)
+    drot = np.clip(cfg.rot_gain * _pose_rot_error(expert, approach, closing) / ROT_SCALE, -1.0, 1.0)
+    return np.r_[dpos, drot, CLOSE]
+
+
+def _pose_rot_error(expert, approach, closing) -> np.ndarray:
+    rot = expert.scene.eef_rot()
+    return axis_angle(hand_rotation(expert._closing_local, closing, approach) @ rot.T)
+
+
+def nearer_closing(expert, approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
+    """`closing` or its opposite, whichever hand rotation is nearer the current one.
+
+    The fingers are symmetric, but the two rotations are not: turning the hand from pointing down to
+    pointing into a cabinet, the farther one runs the wrist into its joint limit (seen in the sim: 0/5
+    drawers opened with it, 5/5 with the nearer). Chosen once per skill so the hand never flips midway."""
+    rot = expert.scene.eef_rot()
+    angles = [np.linalg.norm(axis_angle(hand_rotation(expert._closing_local, s * closing, approach) @ rot.T))
+              for s in (1.0, -1.0)]
+    return closing if angles[0] <= angles[1] else -closing

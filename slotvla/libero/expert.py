@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slotvla.libero.articulated import Knob, push_to_region, turn_on_knob
+from slotvla.libero.articulated import Drawer, Knob, open_drawer, push_to_region, turn_on_knob
 from slotvla.libero.goals import OpenDrawer, PickPlace, Step, TurnOn, UnsupportedTask, plan_from_goal
 from slotvla.libero.rotations import DOWN, axis_angle, hand_rotation
 from slotvla.libero.scene import Scene
@@ -73,12 +73,8 @@ class ScriptedExpert:
         inner = env.env if hasattr(env, "env") else env
         plan = plan_from_goal(inner.parsed_problem["goal_state"])
         for step in plan:
-            if isinstance(step, OpenDrawer):
-                raise UnsupportedTask(f"task {task.name!r}: {type(step).__name__} is not scripted")
             if isinstance(step, PickPlace) and step.obj not in inner.obj_body_id:
                 raise UnsupportedTask(f"task {task.name!r}: object {step.obj!r} has no body to grasp")
-            if isinstance(step, PickPlace) and _is_drawer_region(step.target):
-                raise UnsupportedTask(f"task {task.name!r}: placing into a drawer needs it opened first")
         expert = cls(env, plan, config)
         for step in plan:
             if isinstance(step, PickPlace) and "bowl" not in step.obj:
@@ -94,6 +90,10 @@ class ScriptedExpert:
                     expert._push.add(step)  # too wide to grasp: slid along the table instead
             if isinstance(step, TurnOn):
                 Knob.of(expert.scene, step.fixture)  # raises UnsupportedTask for a fixture without a knob
+            if isinstance(step, OpenDrawer):
+                Drawer.of(expert.scene, step.region)  # likewise for a region without a drawer joint
+            if isinstance(step, PickPlace) and _is_drawer_region(step.target):
+                Drawer.of(expert.scene, step.target)
         return expert
 
     def reset(self, obs=None) -> None:
@@ -183,10 +183,9 @@ class ScriptedExpert:
         return True
 
     def _open_drawer(self, step: OpenDrawer) -> Iterator[np.ndarray]:
-        # Tried: from above the cabinet's top and the next handle leave no room for a finger behind the
-        # bar; turned sideways (fingers above and below the bar) the hand hits what stands in front.
-        raise UnsupportedTask(f"opening {step.region!r} is not scripted")
-        yield  # pragma: no cover
+        # Not grasped: from above the cabinet's top and the next handle leave no room for a finger behind
+        # the bar, and turned sideways the hand hits what stands in front; so the fingertips hook it.
+        yield from open_drawer(self, step)
 
     def _turn_on(self, step: TurnOn) -> Iterator[np.ndarray]:
         # Not grasped: the tick marks round the dial keep the fingertips above the pointer, so the
