@@ -116,3 +116,37 @@ def test_bad_settings_are_refused(policy):
         DynamicBatcher(policy, max_batch=0, max_delay_s=0.01)
     with pytest.raises(ValueError, match="max_delay_s"):
         DynamicBatcher(policy, max_batch=1, max_delay_s=-1)
+
+
+@pytest.mark.parametrize("inline", [True, False])
+def test_a_lone_episode_steps_on_the_loop_thread_only_when_inline_is_on(policy, inline):
+    state = policy.new_episode("open the drawer", 0)
+    obs = [inputs(policy, 40 + k) for k in range(3)]
+    ref_state, ref_actions = state, []
+    for images, proprio in obs:
+        r = alone(policy, ref_state, images, proprio)
+        ref_state, ref_actions = r.states[0], [*ref_actions, r.actions[0]]
+    batcher = DynamicBatcher(policy, max_batch=8, max_delay_s=30.0, expected=lambda: 1, inline_lone_steps=inline)
+
+    async def go():
+        s, actions = state, []
+        for images, proprio in obs:
+            out = await batcher.submit(s, images, proprio)
+            s, actions = out.state, [*actions, out.action]
+        return actions
+
+    actions = asyncio.run(_with_batcher(batcher, go))
+    assert batcher.inline_steps == (3 if inline else 0)
+    np.testing.assert_allclose(np.stack(actions), np.stack(ref_actions), atol=1e-5)
+
+
+def test_steps_go_to_the_model_thread_when_other_episodes_are_active(policy):
+    states = [policy.new_episode("open the drawer", i) for i in range(2)]
+    obs = [inputs(policy, 50 + i) for i in range(2)]
+    batcher = DynamicBatcher(policy, max_batch=8, max_delay_s=0.0, expected=lambda: 2)
+
+    async def go():
+        return await asyncio.gather(*(batcher.submit(s, *o) for s, o in zip(states, obs, strict=True)))
+
+    asyncio.run(_with_batcher(batcher, go))
+    assert batcher.inline_steps == 0

@@ -51,6 +51,7 @@ class PolicyServer:
             s.max_delay_s,
             expected=lambda: self.store.active(ACTIVE_WINDOW_S),
             on_batch=lambda size, seconds: self.metrics.batch_size.observe(size),
+            inline_lone_steps=s.inline_lone_steps,
         )
         self.info = model_info(
             policy.spec,

@@ -5,6 +5,12 @@ A batch closes when it holds `max_batch` calls, when every recently active episo
 first call arrived. The model step runs on one dedicated thread (torch releases the GIL inside its
 kernels), so the event loop keeps accepting calls, and the next batch fills while this one computes.
 Episodes at different steps share a batch; the policy treats each row on its own.
+
+A lone episode's step (a batch of one, nobody else recently active, nothing queued) runs on the event
+loop thread itself when `inline_lone_steps` is on: with no one to batch with, the two thread hand-offs
+cost latency (each wakes a sleeping thread, 0.1-0.3 ms on a VM) and buy nothing. A call that arrives
+meanwhile waits for that one step, as it would wait for the busy model thread; the next batch goes
+back to the model thread.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ class DynamicBatcher:
         max_delay_s: float,
         expected: Callable[[], int] | None = None,
         on_batch: Callable[[int, float], None] | None = None,
+        inline_lone_steps: bool = True,
     ) -> None:
         """`expected()`: how many episodes might join now; `on_batch(size, seconds)` after each step."""
         if max_batch < 1:
@@ -65,6 +72,8 @@ class DynamicBatcher:
         self.max_delay_s = max_delay_s
         self._expected = expected or (lambda: max_batch)
         self._on_batch = on_batch
+        self.inline_lone_steps = inline_lone_steps
+        self.inline_steps = 0  # model steps run on the event loop thread (lone episodes)
         self._pending: collections.deque[_Item] = collections.deque()
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slotvla-model")
         self._wake: asyncio.Event | None = None
@@ -118,21 +127,29 @@ class DynamicBatcher:
             batch = [self._pending.popleft() for _ in range(min(self.max_batch, len(self._pending)))]
             batch = [it for it in batch if not it.future.done()]  # drop calls cancelled while queued
             if batch:
-                await self._run(batch)
+                await self._run(batch, inline=self._lone(batch))
+
+    def _lone(self, batch: list[_Item]) -> bool:
+        """True when this batch of one may step on the loop thread: nobody else is queued or expected."""
+        return self.inline_lone_steps and len(batch) == 1 and not self._pending and self._expected() <= 1
 
     def _step(self, batch: list[_Item]):
-        """On the model thread: stack the batch and run one policy step -> (StepResult, seconds)."""
+        """Stack the batch and run one policy step -> (StepResult, seconds); on the model or loop thread."""
         images = np.stack([it.images for it in batch])  # (B, n_cameras, H, W, 3) uint8
         proprio = np.stack([it.proprio for it in batch])  # (B, proprio_dim) float32
         t0 = time.perf_counter()
         result = self.policy.step([it.state for it in batch], images, proprio, explain=any(it.explain for it in batch))
         return result, time.perf_counter() - t0
 
-    async def _run(self, batch: list[_Item]) -> None:
+    async def _run(self, batch: list[_Item], inline: bool = False) -> None:
         loop = asyncio.get_running_loop()
         started = time.perf_counter()
         try:
-            result, seconds = await loop.run_in_executor(self._executor, self._step, batch)
+            if inline:
+                self.inline_steps += 1
+                result, seconds = self._step(batch)
+            else:
+                result, seconds = await loop.run_in_executor(self._executor, self._step, batch)
         except Exception as exc:
             if len(batch) == 1:
                 if not batch[0].future.done():

@@ -34,6 +34,9 @@ class ServerSettings(BaseSettings):
     tls_key: Path | None = Field(None, description="PEM private key for tls_cert")
     grace_s: float = Field(30.0, ge=0.0, description="on SIGTERM, how long in-flight calls may still take")
     torch_threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: torch's)")
+    inline_lone_steps: bool = Field(
+        True, description="step a lone episode on the event loop thread (saves two thread hand-offs)"
+    )
     warmup: bool = Field(True, description="run model steps before reporting SERVING")
     log_level: str = Field("INFO", description="server log level")
 

@@ -40,6 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-warmup", dest="warmup", action="store_false", default=argparse.SUPPRESS, help="skip the warm-up steps"
     )
+    parser.add_argument(
+        "--no-inline-lone-steps",
+        dest="inline_lone_steps",
+        action="store_false",
+        default=argparse.SUPPRESS,
+        help="run a lone episode's steps on the model thread too [SLOTVLA_INLINE_LONE_STEPS=false]",
+    )
     parser.add_argument("--ready-file", default=None, help="write {port, metrics_port, pid} as JSON here once SERVING")
 
 
@@ -48,8 +55,9 @@ def settings_from(args: argparse.Namespace):
     from slotvla_server.settings import ServerSettings
 
     given = {dest: getattr(args, dest) for _, dest, _, _ in _FLAGS if hasattr(args, dest)}
-    if hasattr(args, "warmup"):
-        given["warmup"] = args.warmup
+    for switch in ("warmup", "inline_lone_steps"):
+        if hasattr(args, switch):
+            given[switch] = getattr(args, switch)
     return ServerSettings(**given)
 
 
