@@ -188,7 +188,8 @@ def _slow(action: np.ndarray, speed: float) -> np.ndarray:
 
 # --- drawers ----------------------------------------------------------------------------------------
 DRAWER_PITCH = np.deg2rad(25)  # the hand points into the cabinet and this far down, fingertips first
-DRAWER_PULL_SPEED = 0.35  # of full speed: the drawer's slide is damped (50 N s/m)
+DRAWER_PULL_SPEED = 0.6  # of full speed: the drawer's slide is damped (50 N s/m)
+DRAWER_TRIES = 2  # a hook that slips off the bar is laid on again from the front
 
 
 def open_drawer(expert, step) -> Iterator[np.ndarray]:
@@ -204,18 +205,28 @@ def open_drawer(expert, step) -> Iterator[np.ndarray]:
     o = drawer.opening
     approach = -o * np.cos(DRAWER_PITCH) + np.r_[0, 0, -1.0] * np.sin(DRAWER_PITCH)
     closing = nearer_closing(expert, approach, np.r_[-o[1], o[0], 0.0])  # across the slide: along the bar
-    tip = drawer.hook_point()
     site_from_tip = -approach * FINGERTIP_BELOW_SITE
-    front = tip + site_from_tip + o * 0.10 + np.r_[0, 0, 0.03]
-    yield from expert._move(np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], front[2] + 0.05)], CLOSE, None, tol=0.03)
-    yield from _move_pose(expert, front + np.r_[0, 0, 0.05], approach, closing, tol=0.02)
-    yield from _move_pose(expert, front, approach, closing, tol=0.01)
-    yield from _move_pose(expert, tip + site_from_tip + np.r_[0, 0, 0.01], approach, closing, tol=0.006)
-    for _ in range(expert.config.waypoint_steps * 2):
+    yield from expert._move(np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], drawer.hook_point()[2] + 0.08)], CLOSE, None,
+                            tol=0.03)
+    for _ in range(DRAWER_TRIES):
+        # Turn the hand in front of the bar, well clear of it, then lay the fingertips over its back edge.
+        front = drawer.hook_point() + site_from_tip + o * 0.10 + np.r_[0, 0, 0.03]
+        yield from _move_pose(expert, front + np.r_[0, 0, 0.03], approach, closing, tol=0.02)
+        yield from _move_pose(expert, front, approach, closing, tol=0.01)
+        yield from _move_pose(expert, drawer.hook_point() + site_from_tip + np.r_[0, 0, 0.01], approach, closing,
+                              tol=0.006)
+        opened: list[float] = []
+        for _ in range(expert.config.waypoint_steps * 2):
+            opened.append(drawer.opened())
+            if opened[-1] >= drawer.open_at + 0.01:
+                break
+            if len(opened) > 20 and opened[-1] - opened[-21] < 0.005:  # the fingertips are not pulling it
+                break
+            aim = drawer.hook_point() + site_from_tip + o * 0.03 + np.r_[0, 0, -0.012]
+            yield _slow(_toward_pose(expert, aim, approach, closing), DRAWER_PULL_SPEED)
         if drawer.opened() >= drawer.open_at + 0.01:
             break
-        aim = drawer.hook_point() + site_from_tip + o * 0.03 + np.r_[0, 0, -0.012]
-        yield _slow(_toward_pose(expert, aim, approach, closing), DRAWER_PULL_SPEED)
+        yield from _move_pose(expert, sc.eef_pos() + o * 0.04 + np.r_[0, 0, 0.03], approach, closing, tol=0.02)
     yield from _move_pose(expert, sc.eef_pos() + o * 0.03 + np.r_[0, 0, 0.06], approach, closing, tol=0.02)
 
 

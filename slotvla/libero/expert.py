@@ -31,6 +31,7 @@ OPEN, CLOSE = -1.0, 1.0
 # OSC_POSE maps an action of 1.0 to 0.05 m and 0.5 rad of set-point motion (the controller's output_max).
 POS_SCALE, ROT_SCALE = 0.05, 0.5
 MAX_GRASP_WIDTH = 0.075  # the Panda's fingers open to about 8 cm
+HAND_HALF_LENGTH, HAND_ABOVE_SITE, HAND_HEIGHT = 0.10, 0.024, 0.13  # the Panda hand's box around the grip site
 STALL_STEPS = 12  # a waypoint is given up when the hand came less than 2 mm closer in this many steps
 
 
@@ -209,7 +210,8 @@ class ScriptedExpert:
 
     def _rim_grasp(self, obj: str, box) -> tuple[np.ndarray, np.ndarray]:
         """The rim point to grasp and the radial closing axis: the side nearest the hand whose outer
-        finger has a free way down (a drawer wall or a neighbour can stand right beside a bowl)."""
+        finger has a free way down (a drawer wall or a neighbour can stand right beside a bowl) and,
+        where some side allows it, whose hand has one too (an opened drawer can overhang the bowl)."""
         cfg, sc = self.config, self.scene
         center = box.center[:2]
         radius = min(box.size[0], box.size[1]) / 2
@@ -217,19 +219,29 @@ class ScriptedExpert:
         base = np.arctan2(toward_hand[1], toward_hand[0])
         z_lo = max(box.hi[2] - cfg.grasp_depth, box.lo[2] + cfg.floor_clearance) - 0.01
         z_hi = box.hi[2] + cfg.approach_height
-        best = None
-        for k in range(12):  # 0, +30, -30, +60, ... degrees from the hand's side
-            angle = base + np.deg2rad(30 * ((k + 1) // 2) * (1 if k % 2 else -1))
+        angles = [base + np.deg2rad(30 * ((k + 1) // 2) * (1 if k % 2 else -1)) for k in range(12)]  # 0, +-30, ...
+
+        def free(spots, top, bottom) -> bool:
+            return all(sc.first_hit(np.r_[p, top], np.r_[p, bottom], exclude=obj) is None for p in spots)
+
+        fingers_free, hand_free = [], []
+        for angle in angles:
             radial = np.array([np.cos(angle), np.sin(angle)])
+            across = np.array([-radial[1], radial[0]])
             outer = center + radial * (radius + 0.025)  # where the outside finger goes down
-            side = np.array([-radial[1], radial[0]]) * 0.01  # the finger is about 2 cm wide
-            spots = (outer - side, outer, outer + side)
-            free = all(sc.first_hit(np.r_[p, z_hi], np.r_[p, z_lo], exclude=obj) is None for p in spots)
-            if free:
-                best = radial
-                break
-        radial = best if best is not None else toward_hand / (np.linalg.norm(toward_hand) + 1e-9)
-        return center + radial * (radius - 0.015), radial
+            if not free((outer - across * 0.01, outer, outer + across * 0.01), z_hi, z_lo):  # 2 cm wide
+                continue
+            fingers_free.append(radial)
+            grip = center + radial * (radius - 0.015)
+            # The hand is about 20 cm along the closing axis and 6 cm across, from 2.4 cm above the grip
+            # site up; its column is swept from above the approach height down to the grasp.
+            # A 1 cm grid: a drawer's front panel is half a centimetre thick.
+            along = np.linspace(-HAND_HALF_LENGTH, HAND_HALF_LENGTH, 21)
+            footprint = [grip + radial * a + across * b for a in along for b in np.linspace(-0.035, 0.035, 8)]
+            if free(footprint, z_hi + HAND_HEIGHT, z_lo + 0.01 + HAND_ABOVE_SITE):
+                hand_free.append(radial)
+        choice = (hand_free or fingers_free or [toward_hand / (np.linalg.norm(toward_hand) + 1e-9)])[0]
+        return center + choice * (radius - 0.015), choice
 
     def _target_point(self, step: PickPlace) -> tuple[np.ndarray, float]:
         """The target's xy (where the object's body goes) and the height of its top surface."""
