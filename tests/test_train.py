@@ -205,3 +205,27 @@ def test_lr_schedule_warms_up_then_decays():
     assert lr_at(9, cfg) == pytest.approx(1e-3)
     assert lr_at(50, cfg) < lr_at(10, cfg)
     assert lr_at(100, cfg) == pytest.approx(1e-4)
+
+
+def test_stage2_as_oc_builds_on_an_orc_stage1_checkpoint_and_keeps_its_encoder(tmp_path):
+    from slotvla.checkpoint import save_checkpoint
+    from slotvla.train.run import TrainRequest, build_model
+
+    orc = _model("orc", seed=3)
+    save_checkpoint(orc, tmp_path / "s1")
+    req = TrainRequest(
+        stage=2, data="-", out=str(tmp_path / "s2"), init=str(tmp_path / "s1"), overrides={"variant": "oc"}
+    )
+    oc = build_model(req)
+    assert oc.cfg.variant == "oc" and orc.cfg.variant == "orc"
+    assert not any(k.startswith("relation_encoder.") for k in oc.state_dict())
+    before, after = _stage1_state(orc), _stage1_state(oc)
+    assert before.keys() == after.keys() and len(before) > 50
+    assert all(torch.equal(before[k], after[k]) for k in before)
+
+
+def test_as_variant_is_refused_without_a_stage1_checkpoint(tmp_path, capsys):
+    from slotvla.cli import main
+
+    with pytest.raises(SystemExit, match="--as-variant needs --stage 2 and --init"):
+        main(["train", "--stage", "1", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--as-variant", "oc"])

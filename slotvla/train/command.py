@@ -1,7 +1,7 @@
 """`slotvla train`: stage 1 (object-centric encoder) or stage 2 (relations + action decoder).
 
     slotvla train --stage 1 --data DIR --out CKPT1 [--variant orc|oc] [ablation flags]
-    slotvla train --stage 2 --data DIR --init CKPT1 --out CKPT2
+    slotvla train --stage 2 --data DIR --init CKPT1 --out CKPT2 [--as-variant oc]
     torchrun --nproc-per-node G -m slotvla.cli train ...            (DDP, one process per GPU)
 
 A killed run restarted with the same command resumes from OUT/train_state_stage{N}.
@@ -22,6 +22,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="checkpoint directory to write (and resume in)")
     p.add_argument("--init", default=None, help="checkpoint to start from (stage 2: the stage-1 checkpoint)")
     add_model_flags(p)  # used when there is no --init; ablation flags also override an --init config
+    p.add_argument(
+        "--as-variant",
+        choices=("orc", "oc"),
+        default=None,
+        help="stage 2: train this variant on --init's stage-1 encoder (orc and oc share stage 1)",
+    )
     p.add_argument("--suites", default=None, help="comma-separated suites to train on (default: all in --data)")
     p.add_argument("--split", choices=("train", "all"), default="train", help="episodes to train on")
     p.add_argument("--window", type=int, default=4, help="consecutive frames per window (slots carried)")
@@ -50,6 +56,12 @@ def run(args: argparse.Namespace) -> int:
     from slotvla.commands.init import overrides_from
     from slotvla.train.run import TrainRequest, run_training
 
+    overrides = overrides_from(args)
+    if args.as_variant is not None:
+        if args.stage != 2 or args.init is None:
+            raise SystemExit("--as-variant needs --stage 2 and --init (a stage-1 checkpoint to build on)")
+        overrides["variant"] = args.as_variant
+
     request = TrainRequest(
         stage=args.stage,
         data=args.data,
@@ -57,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         init=args.init,
         variant=args.variant,
         preset=args.preset,
-        overrides=overrides_from(args),
+        overrides=overrides,
         suites=tuple(args.suites.split(",")) if args.suites else None,
         split=args.split,
         window=args.window,
