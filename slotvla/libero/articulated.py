@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from slotvla.libero.goals import PickPlace, TurnOn, UnsupportedTask
-from slotvla.libero.rotations import axis_angle, hand_rotation
+from slotvla.libero.rotations import DOWN, axis_angle, hand_rotation
 
 CLOSE = 1.0
 FINGERTIP_BELOW_SITE = 0.013  # the closed fingertips reach this far below the grip site (measured)
@@ -186,6 +186,73 @@ def _slow(action: np.ndarray, speed: float) -> np.ndarray:
     return out
 
 
+# --- clearing the way ------------------------------------------------------------------------------
+NUDGE_SHIFTS = (0.03, 0.05, 0.07)  # m, the shortest that frees a grasp is used
+NUDGE_DEPTH = 0.02  # the fingertips go this far below a bowl's rim to push its inside wall
+LIFT_CLEARANCE = 0.25  # m above a bowl that must be free for it to be lifted out (a drawer overhangs)
+
+
+def nudge_shift(expert, obj: str) -> np.ndarray | None:
+    """(2,) the shortest slide of a bowl `obj` after which it can be grasped and lifted straight up (see
+    `graspable_at`); zero if it can be already, None if no listed shift does it. The scene is read as it
+    is now (see Scene.joint_at for planning against a drawer that is not open yet)."""
+    center = expert.scene.box(obj).center[:2]
+    if graspable_at(expert, obj, center):
+        return np.zeros(2)
+    for shift in NUDGE_SHIFTS:
+        for k in range(12):
+            d = np.array([np.cos(np.pi / 6 * k), np.sin(np.pi / 6 * k)])
+            if graspable_at(expert, obj, center + d * shift):
+                return d * shift
+    return None
+
+
+def graspable_at(expert, obj: str, spot: np.ndarray) -> bool:
+    """Whether the bowl `obj`, standing at `spot`, would have nothing else on or over it up to the height
+    it is carried at, and a rim grasp whose whole hand has a free way down."""
+    sc = expert.scene
+    box = sc.box(obj)
+    radius = float(min(box.size[0], box.size[1]) / 2) * 1.1
+    ring = [spot + np.array([np.cos(a), np.sin(a)]) * radius for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
+    if not sc.column_free([spot, *ring], float(box.hi[2]) + LIFT_CLEARANCE, float(box.lo[2]) + 0.01, obj):
+        return False
+    return bool(expert._rim_sides(obj, box, spot)[1])
+
+
+def nudge(expert, obj: str, shift: np.ndarray) -> Iterator[np.ndarray]:
+    """Slide a bowl by `shift` (2,) with the closed fingertips pushing its inside wall, just below the rim
+    (low enough to slide it, not tip it: the wall is pushed 3 cm up, the bowl is 11 cm across)."""
+    sc, cfg = expert.scene, expert.config
+    expert.phase = f"nudge {obj}"
+    box = sc.box(obj)
+    start = box.center[:2]
+    d, dist = _unit(shift), float(np.linalg.norm(shift))
+    across = _perpendicular(d)  # the closed fingers' narrow side (2.4 cm) faces the wall
+    z = float(box.hi[2]) - NUDGE_DEPTH + FINGERTIP_BELOW_SITE
+    inner = float(min(box.size[0], box.size[1]) / 2) - 0.006 - 0.012  # wall thickness, half a finger
+    yield from expert._move(np.r_[sc.eef_pos()[:2], max(float(box.hi[2]) + cfg.approach_height, sc.eef_pos()[2])],
+                            CLOSE, across, tol=0.03)
+    yield from expert._move(np.r_[start, float(box.hi[2]) + cfg.approach_height], CLOSE, across)
+    yield from expert._move(np.r_[start, z], CLOSE, across, tol=0.006)
+    for _ in range(cfg.waypoint_steps):
+        if np.dot(sc.body_pos(obj)[:2] - start, d) >= dist:
+            break
+        aim = sc.eef_pos()[:2] + d * PUSH_LEAD
+        if np.dot(sc.eef_pos()[:2] - start, d) > inner + dist + 0.01:  # the bowl stayed behind
+            break
+        yield _slow(expert._toward(np.r_[aim, z], CLOSE, across), PUSH_SPEED)
+    # Back up and turn the hand back to its home rotation: the way the nudge turned it, not the other
+    # (a skill that starts from a hand turned half round swings the arm about).
+    home = expert.home_rot @ expert._closing_local
+    yield from _move_pose(expert, np.r_[sc.eef_pos()[:2] - d * 0.02, float(box.hi[2]) + cfg.approach_height], DOWN,
+                          home, tol=0.02, rot_tol=np.inf)  # the next skill finishes the turn on its way
+
+
+def _perpendicular(v: np.ndarray) -> np.ndarray:
+    v = _unit(v)
+    return np.array([-v[1], v[0]])
+
+
 # --- drawers ----------------------------------------------------------------------------------------
 DRAWER_PITCH = np.deg2rad(25)  # the hand points into the cabinet and this far down, fingertips first
 DRAWER_PULL_SPEED = 0.6  # of full speed: the drawer's slide is damped (50 N s/m)
@@ -206,12 +273,14 @@ def open_drawer(expert, step) -> Iterator[np.ndarray]:
     approach = -o * np.cos(DRAWER_PITCH) + np.r_[0, 0, -1.0] * np.sin(DRAWER_PITCH)
     closing = nearer_closing(expert, approach, np.r_[-o[1], o[0], 0.0])  # across the slide: along the bar
     site_from_tip = -approach * FINGERTIP_BELOW_SITE
-    yield from expert._move(np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], drawer.hook_point()[2] + 0.08)], CLOSE, None,
-                            tol=0.03)
+    # Turn in two stages, about the vertical first and then down-forward about the closing axis: a
+    # single turn of 150 degrees or more swings the arm about (seen after a nudge had turned the hand).
+    lift = np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], drawer.hook_point()[2] + 0.08)]
+    yield from _move_pose(expert, lift, DOWN, closing, tol=0.03, rot_tol=0.3)
     for _ in range(DRAWER_TRIES):
         # Turn the hand in front of the bar, well clear of it, then lay the fingertips over its back edge.
         front = drawer.hook_point() + site_from_tip + o * 0.10 + np.r_[0, 0, 0.03]
-        yield from _move_pose(expert, front + np.r_[0, 0, 0.03], approach, closing, tol=0.02)
+        yield from _move_pose(expert, front + np.r_[0, 0, 0.03], approach, closing, tol=0.03, rot_tol=0.15)
         yield from _move_pose(expert, front, approach, closing, tol=0.01)
         yield from _move_pose(expert, drawer.hook_point() + site_from_tip + np.r_[0, 0, 0.01], approach, closing,
                               tol=0.006)
@@ -249,7 +318,7 @@ class Drawer:
         self.open_at = float(min(abs(open_range[0]), abs(open_range[1])))  # metres out to count as open
         self._q0 = self.scene.joint_qpos(joint)
         geoms = np.flatnonzero(np.asarray(model.geom_bodyid) == self._body)
-        geoms = geoms[np.asarray(model.geom_contype)[geoms] != 0]
+        self._geoms = geoms = geoms[np.asarray(model.geom_contype)[geoms] != 0]
         boxes = [scene._box_of(np.array([g])) for g in geoms]
         bar = max(boxes, key=lambda b: float(np.dot(b.center, self.opening)))  # the handle stands out most
         back = min(float(np.dot(c, self.opening)) for c in (bar.lo, bar.hi))
@@ -270,9 +339,18 @@ class Drawer:
             raise UnsupportedTask(f"{region!r} has no single drawer joint with an open range")
         return cls(scene, joints[0], (float(ranges[0]), float(ranges[1])))
 
+    @property
+    def open_qpos(self) -> float:
+        """The joint position the skill pulls the drawer to: LIBERO's `Open` with a centimetre to spare."""
+        return float(self._sign * (self.open_at + 0.01))
+
     def opened(self) -> float:
         """How far the drawer has come out (m, >= 0 when pulled)."""
         return float(self._sign * self.scene.joint_qpos(self.joint))
+
+    def top(self) -> float:
+        """Height of the drawer's highest wall, as it is now (m)."""
+        return float(self.scene._box_of(self._geoms).hi[2])
 
     def hook_point(self) -> np.ndarray:
         """(3,) where the fingertips go: just behind the bar's back edge at its top, as the drawer is now."""
@@ -308,12 +386,13 @@ def _pose_rot_error(expert, approach, closing) -> np.ndarray:
 
 
 def nearer_closing(expert, approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
-    """`closing` or its opposite, whichever hand rotation is nearer the current one.
+    """`closing` or its opposite, whichever hand rotation is nearer the hand's rotation at the start of the
+    episode (the robot's home pose, wrist mid-range).
 
     The fingers are symmetric, but the two rotations are not: turning the hand from pointing down to
     pointing into a cabinet, the farther one runs the wrist into its joint limit (seen in the sim: 0/5
     drawers opened with it, 5/5 with the nearer). Chosen once per skill so the hand never flips midway."""
-    rot = expert.scene.eef_rot()
-    angles = [np.linalg.norm(axis_angle(hand_rotation(expert._closing_local, s * closing, approach) @ rot.T))
+    home = expert.home_rot
+    angles = [np.linalg.norm(axis_angle(hand_rotation(expert._closing_local, s * closing, approach) @ home.T))
               for s in (1.0, -1.0)]
     return closing if angles[0] <= angles[1] else -closing

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slotvla.libero.articulated import Drawer, Knob, open_drawer, push_to_region, turn_on_knob
+from slotvla.libero.articulated import Drawer, Knob, nudge, nudge_shift, open_drawer, push_to_region, turn_on_knob
 from slotvla.libero.goals import OpenDrawer, PickPlace, Step, TurnOn, UnsupportedTask, plan_from_goal
 from slotvla.libero.rotations import DOWN, axis_angle, hand_rotation
 from slotvla.libero.scene import Scene
@@ -101,6 +101,7 @@ class ScriptedExpert:
         """Start the plan from the current simulator state (call after set_init_state)."""
         self.scene = Scene(self.env)
         self._closing_local = self._finger_axis_local()
+        self.home_rot = self.scene.eef_rot()  # (3, 3) the hand at the start: its wrist is mid-range
         self._skills = self._run_plan()
         self.phase = "start"
 
@@ -128,6 +129,13 @@ class ScriptedExpert:
     # --- skills ----------------------------------------------------------------------------------
     def _pick_place(self, step: PickPlace) -> Iterator[np.ndarray]:
         if step.relation == "in" and _is_drawer_region(step.target) and not self._drawer_open(step.target):
+            # Open, the drawer may overhang the object; if it leaves no side to grasp from, slide the
+            # object out from under it first (planned with the drawer looked at as if open).
+            drawer = Drawer.of(self.scene, step.target)
+            with self.scene.joint_at(drawer.joint, drawer.open_qpos):
+                shift = nudge_shift(self, step.obj) if "bowl" in step.obj else None
+            if shift is not None and np.any(shift):
+                yield from nudge(self, step.obj, shift)
             yield from self._open_drawer(OpenDrawer(step.target))
         for _ in range(self.config.retries + 1):
             held = yield from self._pick(step.obj)
@@ -212,36 +220,40 @@ class ScriptedExpert:
         """The rim point to grasp and the radial closing axis: the side nearest the hand whose outer
         finger has a free way down (a drawer wall or a neighbour can stand right beside a bowl) and,
         where some side allows it, whose hand has one too (an opened drawer can overhang the bowl)."""
-        cfg, sc = self.config, self.scene
         center = box.center[:2]
+        radius = min(box.size[0], box.size[1]) / 2
+        fingers_free, hand_free = self._rim_sides(obj, box, center)
+        toward_hand = self.scene.eef_pos()[:2] - center
+        choice = (hand_free or fingers_free or [toward_hand / (np.linalg.norm(toward_hand) + 1e-9)])[0]
+        return center + choice * (radius - 0.015), choice
+
+    def _rim_sides(self, obj: str, box, center: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Radial directions, nearest the hand's side first, in which a bowl standing at `center` could be
+        grasped by its rim: those whose outside finger has a free way down, and those whose hand has too."""
+        cfg, sc = self.config, self.scene
         radius = min(box.size[0], box.size[1]) / 2
         toward_hand = sc.eef_pos()[:2] - center
         base = np.arctan2(toward_hand[1], toward_hand[0])
         z_lo = max(box.hi[2] - cfg.grasp_depth, box.lo[2] + cfg.floor_clearance) - 0.01
         z_hi = box.hi[2] + cfg.approach_height
         angles = [base + np.deg2rad(30 * ((k + 1) // 2) * (1 if k % 2 else -1)) for k in range(12)]  # 0, +-30, ...
-
-        def free(spots, top, bottom) -> bool:
-            return all(sc.first_hit(np.r_[p, top], np.r_[p, bottom], exclude=obj) is None for p in spots)
-
         fingers_free, hand_free = [], []
         for angle in angles:
             radial = np.array([np.cos(angle), np.sin(angle)])
             across = np.array([-radial[1], radial[0]])
             outer = center + radial * (radius + 0.025)  # where the outside finger goes down
-            if not free((outer - across * 0.01, outer, outer + across * 0.01), z_hi, z_lo):  # 2 cm wide
+            if not sc.column_free((outer - across * 0.01, outer, outer + across * 0.01), z_hi, z_lo, obj):  # 2 cm
                 continue
             fingers_free.append(radial)
             grip = center + radial * (radius - 0.015)
-            # The hand is about 20 cm along the closing axis and 6 cm across, from 2.4 cm above the grip
-            # site up; its column is swept from above the approach height down to the grasp.
-            # A 1 cm grid: a drawer's front panel is half a centimetre thick.
+            # The hand is about 20 cm along the closing axis and 7 cm across, from 2.4 cm above the grip site
+            # up, and is swept from above the approach height down to the grasp; a 1 cm grid of rays finds a
+            # drawer's half-centimetre front panel.
             along = np.linspace(-HAND_HALF_LENGTH, HAND_HALF_LENGTH, 21)
             footprint = [grip + radial * a + across * b for a in along for b in np.linspace(-0.035, 0.035, 8)]
-            if free(footprint, z_hi + HAND_HEIGHT, z_lo + 0.01 + HAND_ABOVE_SITE):
+            if sc.column_free(footprint, z_hi + HAND_HEIGHT, z_lo + 0.01 + HAND_ABOVE_SITE, obj):
                 hand_free.append(radial)
-        choice = (hand_free or fingers_free or [toward_hand / (np.linalg.norm(toward_hand) + 1e-9)])[0]
-        return center + choice * (radius - 0.015), choice
+        return fingers_free, hand_free
 
     def _target_point(self, step: PickPlace) -> tuple[np.ndarray, float]:
         """The target's xy (where the object's body goes) and the height of its top surface."""
@@ -249,6 +261,8 @@ class ScriptedExpert:
         if sc.has_body(name):
             return sc.body_pos(name)[:2], float(sc.box(name).hi[2])
         pos = sc.site_pos(name)
+        if _is_drawer_region(name):  # the drawer's walls, not the region's middle: the carried object clears them
+            return pos[:2], Drawer.of(sc, name).top()
         owner = next((b for b in sorted(sc.env.obj_body_id, key=len, reverse=True) if name.startswith(b)), None)
         if owner is not None and name.endswith("contain_region"):
             return pos[:2], float(sc.box(owner).hi[2])

@@ -6,6 +6,7 @@ the world-frame box around its geoms, where a region site sits, and the gripper'
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,6 +143,31 @@ class Scene:
             done += dist + 1e-4  # look past the robot's own geom
             point = np.asarray(start) + vec / length * done
         return None
+
+    def column_free(self, points, top: float, bottom: float, exclude: str | None = None) -> bool:
+        """Whether vertical segments at each (2,) xy in `points`, from height `top` down to `bottom`, meet
+        nothing but the robot and `exclude`."""
+        return all(self.first_hit(np.r_[p, top], np.r_[p, bottom], exclude=exclude) is None for p in points)
+
+    @contextmanager
+    def joint_at(self, joint_name: str, value: float):
+        """Look at the scene with one joint moved (e.g. a drawer opened) and put everything back after.
+
+        Only positions are recomputed (mj_forward); the saved state and the solver's warm start are
+        restored, so the simulation goes on exactly as if nothing had been looked at."""
+        import mujoco
+
+        model, data = self._model, self.sim.data._data if hasattr(self.sim.data, "_data") else self.sim.data
+        addr = self.sim.model.get_joint_qpos_addr(joint_name)
+        qpos, warm = np.array(data.qpos), np.array(data.qacc_warmstart)
+        try:
+            data.qpos[addr] = value
+            mujoco.mj_forward(model, data)
+            yield self
+        finally:
+            data.qpos[:] = qpos
+            mujoco.mj_forward(model, data)
+            data.qacc_warmstart[:] = warm
 
     def site_pos(self, name: str) -> np.ndarray:
         """(3,) world position of a named site (LIBERO regions are sites)."""
