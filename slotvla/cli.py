@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "train": "slotvla.train.command",
     "eval": "slotvla_eval.command",
     "eval-bench": "slotvla_eval.bench_command",
+    "eval-table": "slotvla_eval.table_command",
 }
 
 

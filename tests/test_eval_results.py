@@ -131,3 +131,31 @@ def test_error_record_has_every_key_of_a_finished_one():
     job = plan_jobs([_task(0, "a")], [1], trials=1, base_seed=0)[0]
     rec = error_record(job, "env creation failed: x", 3)
     assert rec["error"] == "env creation failed: x" and rec["success"] is False and rec["worker"] == 3
+
+
+def test_comparison_table_puts_runs_side_by_side_and_refuses_mismatches(tmp_path):
+    from slotvla_eval.summary import comparison_markdown
+
+    from slotvla.cli import main
+
+    tasks = [{"task_num": 1, "task": "a", "instruction": "do a"}, {"task_num": 2, "task": "b", "instruction": "do b"}]
+    runs = [{"eval_s": 10.0, "env_steps": 230}]
+    orc = build_summary("libero_goal", tasks, [_record("a", 0, True), _record("a", 1, True), _record("b", 0, False),
+                                               _record("b", 1, True)], runs, {"label": "orc"}, planned=4)
+    oc = build_summary("libero_goal", tasks, [_record("a", 0, False), _record("b", 0, True)], runs,
+                       {"label": "oc"}, planned=4)
+    rows = [x for x in comparison_markdown([orc, oc]).splitlines() if x.startswith("| ")]
+    assert rows[0] == "|  | orc | oc (incomplete) |"
+    assert rows[1:] == ["| **Average** | 0.75 | 0.50 |", "| **No. Token** | 20 | 20 |",
+                        "| Task 1 | 1.00 | 0.00 |", "| Task 2 | 0.50 | 1.00 |"]
+    other = build_summary("libero_object", tasks, [_record("a", 0, True)], runs, {"label": "x"}, planned=1)
+    with pytest.raises(ValueError, match="different suites"):
+        comparison_markdown([orc, other])
+    with pytest.raises(ValueError, match="one label per run"):
+        comparison_markdown([orc, oc], ["only one"])
+    # the command reads the folders `slotvla eval --out` writes
+    for name, s in (("orc", orc), ("oc", oc)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(json.dumps(s))
+    assert main(["eval-table", str(tmp_path / "orc"), str(tmp_path / "oc"), "--labels", "ORC,OC"]) == 0
+    assert main(["eval-table", str(tmp_path / "missing")]) == 2

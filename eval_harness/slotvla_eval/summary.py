@@ -102,6 +102,49 @@ def summary_markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def comparison_markdown(summaries: list[dict], labels: list[str] | None = None) -> str:
+    """The paper's table with one column per run (e.g. ORC | OC): Average, No. Token, Task 1-N.
+
+    Runs must be of one suite and cover the same tasks; a run with fewer episodes than planned is
+    marked, and the footer gives each column's episodes and trials so unequal budgets show.
+    """
+    if not summaries:
+        raise ValueError("no summaries to compare: give at least one results folder")
+    suites = {s["suite"] for s in summaries}
+    if len(suites) != 1:
+        raise ValueError(f"runs are of different suites {sorted(suites)}, expected one suite")
+    tasks = [list(s["per_task"]) for s in summaries]
+    if any(t != tasks[0] for t in tasks):
+        raise ValueError("runs cover different tasks; compare runs of the same --tasks")
+    labels = labels or [s["policy"].get("label") or f"run {i + 1}" for i, s in enumerate(summaries)]
+    if len(labels) != len(summaries):
+        raise ValueError(f"{len(labels)} labels for {len(summaries)} runs, expected one label per run")
+    heads = [f"{label}{'' if s['complete'] else ' (incomplete)'}" for label, s in zip(labels, summaries, strict=True)]
+    title = SUITE_TITLES.get(summaries[0]["suite"], summaries[0]["suite"])
+
+    def row(name: str, cells: list[str]) -> str:
+        return f"| {name} | " + " | ".join(cells) + " |"
+
+    def tokens(s: dict) -> str:
+        t = s["overall"].get("visual_tokens_per_step")
+        return "-" if t is None else f"{t:g}"
+
+    lines = [f"# {title}", "", row("", heads), "|---|" + "---|" * len(summaries),
+             row("**Average**", [_fmt(s["overall"]["success_rate"]) for s in summaries]),
+             row("**No. Token**", [tokens(s) for s in summaries])]
+    for name in tasks[0]:
+        num = summaries[0]["per_task"][name]["task_num"]
+        lines.append(row(f"Task {num}", [_fmt(s["per_task"][name]["success_rate"]) for s in summaries]))
+    lines.append("")
+    for label, s in zip(labels, summaries, strict=True):
+        o = s["overall"]
+        per = sorted({t["episodes"] for t in s["per_task"].values()})
+        trials = str(per[0]) if len(per) == 1 else f"{per[0]}-{per[-1]}"
+        lines.append(f"- {label}: {o['successes']} successes in {o['episodes']} episodes ({trials} per task), "
+                     f"{o['errors']} errors, mean steps {_fmt(o['mean_steps'], 1)}")
+    return "\n".join(lines) + "\n"
+
+
 def write_summary(out: str | os.PathLike, summary: dict) -> None:
     """Write summary.json and summary.md, each atomically."""
     out = Path(out)
