@@ -1,4 +1,4 @@
-"""The scripted expert: goal parsing (no simulator) and a real libero_object episode (physics only)."""
+"""The scripted expert: goal parsing (no simulator), a libero_object episode and a drawer opening (physics only)."""
 
 from __future__ import annotations
 
@@ -40,16 +40,19 @@ def test_expert_solves_a_libero_object_task_from_its_first_initial_state():
 
 
 @pytest.mark.sim
-def test_expert_refuses_tasks_it_cannot_script():
-    from slotvla.libero.env import make_env, suite_tasks
+def test_expert_hooks_the_middle_drawer_open_from_its_first_initial_state():
+    from slotvla.data.rollout import run_episode
+    from slotvla.libero.env import initial_states, make_env, suite_tasks
     from slotvla.libero.expert import ScriptedExpert
 
-    for name in ("turn_on_the_stove", "push_the_plate_to_the_front_of_the_stove"):
-        task = next(t for t in suite_tasks("libero_goal") if t.name == name)
-        env = make_env(task, cameras=())
-        try:
-            env.reset()
-            with pytest.raises(UnsupportedTask, match=name):
-                ScriptedExpert.for_task(task, env)
-        finally:
-            env.close()
+    task = next(t for t in suite_tasks("libero_goal") if t.name == "open_the_middle_drawer_of_the_cabinet")
+    env = make_env(task, cameras=())
+    try:
+        expert = ScriptedExpert.for_task(task, env)
+        episode = run_episode(env, expert, task, initial_states(task)[0], 0, max_steps=150)
+        opened = -env.env.sim.data.qpos[env.env.sim.model.get_joint_qpos_addr("wooden_cabinet_1_middle_level")]
+    finally:
+        env.close()
+    assert episode.success, f"drawer {opened:.3f} m out after {episode.steps} steps (LIBERO's Open needs 0.14)"
+    assert opened > 0.14
+    assert set(np.unique(episode.actions[:, 6])) == {1.0}  # hooked with closed fingers, never grasped

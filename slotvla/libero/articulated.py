@@ -276,15 +276,18 @@ def open_drawer(expert, step) -> Iterator[np.ndarray]:
     # Turn in two stages, about the vertical first and then down-forward about the closing axis: a
     # single turn of 150 degrees or more swings the arm about (seen after a nudge had turned the hand).
     lift = np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], drawer.hook_point()[2] + 0.08)]
-    yield from _move_pose(expert, lift, DOWN, closing, tol=0.03, rot_tol=0.3)
+    expert.phase = f"open {step.region}: turn"
+    yield from _move_pose(expert, lift, DOWN, closing, tol=0.03, rot_tol=0.6)
     for _ in range(DRAWER_TRIES):
         # Turn the hand in front of the bar, well clear of it, then lay the fingertips over its back edge.
         front = drawer.hook_point() + site_from_tip + o * 0.10 + np.r_[0, 0, 0.03]
-        yield from _move_pose(expert, front + np.r_[0, 0, 0.03], approach, closing, tol=0.03, rot_tol=0.15)
-        yield from _move_pose(expert, front, approach, closing, tol=0.01)
+        expert.phase = f"open {step.region}: hook"
+        yield from _move_pose(expert, front + np.r_[0, 0, 0.03], approach, closing, tol=0.03, rot_tol=0.2)
+        yield from _move_pose(expert, front, approach, closing, tol=0.02, rot_tol=0.1)
         yield from _move_pose(expert, drawer.hook_point() + site_from_tip + np.r_[0, 0, 0.01], approach, closing,
                               tol=0.006)
         opened: list[float] = []
+        expert.phase = f"open {step.region}: pull"
         for _ in range(expert.config.waypoint_steps * 2):
             opened.append(drawer.opened())
             if opened[-1] >= drawer.open_at + 0.01:

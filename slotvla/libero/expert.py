@@ -1,9 +1,11 @@
 """A scripted LIBERO expert that reads the simulator's privileged state (numpy only, no rendering).
 
-It solves pick-and-place goals (`on`/`in`), opens drawers and turns on stoves through the env's own
-OSC_POSE controller, so its actions are the same 7-D deltas a learned policy emits. Each skill is a
-generator that looks at the live scene every step and yields one action, which keeps the closed loop
-(objects slip, the arm lags the set point) in one readable place.
+It solves pick-and-place goals (`on`/`in`), opens drawers, turns on stoves and pushes a dish too wide
+to grasp into a table region, through the env's own OSC_POSE controller, so its actions are the same
+7-D deltas a learned policy emits. Each skill is a generator that looks at the live scene every step
+and yields one action, which keeps the closed loop (objects slip, the arm lags the set point) in one
+readable place. Grasping skills are here; those that move things without a grasp (hook a drawer, push
+a knob round, slide a dish or a bowl) are in `articulated.py`.
 
 Contract (docs/dev/CONTRACTS.md):
 
