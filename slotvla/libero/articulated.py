@@ -1,8 +1,10 @@
-"""Scripted skills that move things without grasping them: push an object across the table, turn a knob.
+"""Scripted skills that move things without grasping them: drag a dish across the table, push a knob
+round, slide a bowl out from under a drawer, hook a drawer open.
 
-Each skill is a generator over the expert's control primitives (`_move`, `_toward`, `_hold`), like the
-pick-and-place skills of `expert.py`, and watches the live state every step (the object's position, the
-joint's angle) rather than replaying a fixed path. The geometry helpers at the bottom are pure numpy.
+Each skill is a generator over the expert's control primitives (`_move`, `_toward`, and `_move_pose`
+here for a tilted hand), like the pick-and-place skills of `expert.py`, and watches the live state every
+step (the object's position, the joint's angle) rather than replaying a fixed path. The geometry
+helpers (`region_goal`, `inside_region`, `knob_contact`, `rotate2`) are pure numpy.
 """
 
 from __future__ import annotations
@@ -31,9 +33,10 @@ def push_to_region(expert, step: PickPlace) -> Iterator[np.ndarray]:
     site `step.target`.
 
     Pushing from outside needs room behind the dish for the whole hand (20 cm across), which a cabinet
-    beside the plate does not leave; so the closed fingertips go *into* the dish, on its floor on the
-    middle, press down a little and move toward the goal: the pads' friction (2, the table's 1) drags
-    it along. Pressing near the rim instead tips the dish over its far edge.
+    beside the plate does not leave; so the closed fingertips go *into* the dish, onto the middle of its
+    floor, press down and move toward the goal: friction drags the dish along (the hand presses harder
+    than the dish's own weight holds it to the table). Pressing near the rim instead tips the dish over
+    its far edge (seen in the sim).
     """
     sc, cfg = expert.scene, expert.config
     expert.phase = f"push {step.obj} to {step.target}"
@@ -47,10 +50,9 @@ def push_to_region(expert, step: PickPlace) -> Iterator[np.ndarray]:
     z = floor + FINGERTIP_BELOW_SITE - PUSH_PRESS
     above = max(float(box.hi[2]) + cfg.approach_height, sc.eef_pos()[2])
     u = _unit(goal - obj)
-    start = obj
     yield from expert._move(np.r_[sc.eef_pos()[:2], above], CLOSE, u, tol=0.03)
-    yield from expert._move(np.r_[start, above], CLOSE, u)
-    yield from expert._move(np.r_[start, z + 0.01], CLOSE, u, tol=0.006)
+    yield from expert._move(np.r_[obj, above], CLOSE, u)
+    yield from expert._move(np.r_[obj, z + 0.01], CLOSE, u, tol=0.006)
     for _ in range(cfg.waypoint_steps * 2):
         obj = sc.body_pos(step.obj)[:2]
         if inside_region(obj, center, half, inset=PUSH_DONE_INSET):
@@ -113,7 +115,6 @@ class Knob:
         self._radial0 = radial / (np.linalg.norm(radial) + 1e-9)  # (2,) toward the handle's far end
         self._half_width = float(min(far.size[0], far.size[1]) / 2)
         self._push_radius = min(push_radius, float(np.linalg.norm(radial)) + 0.01)
-        self._q_start = self.angle()
 
     @classmethod
     def of(cls, scene, fixture: str) -> Knob:
