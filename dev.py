@@ -70,14 +70,20 @@ def run_tests(args: argparse.Namespace) -> None:
     sh(PY, "-m", "pytest", *args.rest, env=env)
 
 
-def main() -> None:
+def parse(argv: list[str]) -> argparse.Namespace:
+    """`run` or `test`, and everything after it (flags included) in `rest`, passed through untouched."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name, fn in (("run", run_main), ("test", run_tests)):
-        p = sub.add_parser(name)
-        p.add_argument("rest", nargs=argparse.REMAINDER, help="extra arguments passed through")
-        p.set_defaults(fn=fn)
-    args = parser.parse_args()
+        sub.add_parser(name, add_help=False).set_defaults(fn=fn)
+    # argparse.REMAINDER drops flags such as `--trials 20` that come first; take the command alone.
+    args, rest = parser.parse_known_args(argv[:1])
+    args.rest = rest + argv[1:]
+    return args
+
+
+def main() -> None:
+    args = parse(sys.argv[1:])
     ensure_venv()
     args.fn(args)
 
