@@ -86,3 +86,36 @@ def test_lost_server_session_restarts_the_episode(server, tmp_path):
     assert r["visual_tokens_per_step"] > 0 and r["policy_latency_ms"]["p50"] > 0
     assert summary["overall"]["restarted"] == 1 and summary["overall"]["errors"] == 0
     assert summary["policy"]["variant"] == "orc" and summary["policy"]["cameras"]
+
+
+def test_a_folder_resumes_against_the_same_checkpoint_on_a_new_port_but_not_another_checkpoint(server, tmp_path):
+    def cfg(port: int, trials: int) -> EvalConfig:
+        policy = PolicyConfig(kind="served", target=f"127.0.0.1:{port}", deadline_s=20.0)
+        worker = WorkerConfig(policy=policy, inflight=1, max_policy_steps=3)
+        return EvalConfig(suite="libero_goal", tasks="1", trials=trials, workers=1, out=str(tmp_path / "out"),
+                          worker=worker, progress=False)
+
+    def run(c: EvalConfig) -> dict:
+        return run_eval(c, make_worker=lambda wid: ThreadWorker(c.worker, wid, default_env_factory),
+                        write_plots_files=False)
+
+    run(cfg(server.port, 1))
+    again = _Server(server.checkpoint, tmp_path)  # the same checkpoint, served on another free port
+    again.start()
+    try:
+        assert again.port != server.port
+        summary = run(cfg(again.port, 2))
+    finally:
+        again.stop()
+    assert [r["trial"] for r in read_jsonl(tmp_path / "out" / "episodes.jsonl")] == [0, 1]
+    assert summary["overall"]["episodes"] == 2 and summary["runs"] == 2
+
+    subprocess.run([sys.executable, "-m", "slotvla.cli", "init", "--variant", "orc", "--preset", "tiny", "--seed", "7",
+                    "--out", str(tmp_path / "other")], check=True, capture_output=True, timeout=300)
+    other = _Server(tmp_path / "other", tmp_path)
+    other.start()
+    try:
+        with pytest.raises(ValueError, match="model: 'sha256:"):
+            run(cfg(other.port, 3))
+    finally:
+        other.stop()

@@ -79,7 +79,8 @@ class EpisodeLog:
         path = self.dir / RUN
         if path.exists():
             before = json.loads(path.read_text())
-            diff = {k: (before.get(k), v) for k, v in identity.items() if before.get(k) != v}
+            # keys the folder's run.json lacks (written by an older version) cannot be compared
+            diff = {k: (before[k], v) for k, v in identity.items() if k in before and before[k] != v}
             if diff and self.records:
                 details = ", ".join(f"{k}: {a!r} there, {b!r} now" for k, (a, b) in diff.items())
                 raise ValueError(f"{self.dir} holds episodes of another run ({details}); "

@@ -18,11 +18,28 @@ from slotvla_eval.scheduler import Scheduler
 from slotvla_eval.summary import build_summary, write_summary
 
 
+def _served_model(policy) -> str:
+    """The served checkpoint's digest (ModelInfo), waiting up to `server_wait_s` for the server."""
+    from slotvla_client import PolicyClient
+
+    client = PolicyClient(policy.target, token=policy.token, timeout_s=10.0)
+    try:
+        client.wait_until_ready(policy.server_wait_s)
+        return client.model_info().checkpoint_digest
+    finally:
+        client.close()
+
+
 def _identity(cfg: EvalConfig) -> dict:
-    """What must match for a folder to be resumed: the episodes' meaning, not how they are spread."""
+    """What must match for a folder to be resumed: the episodes' meaning, not how they are spread.
+
+    A served policy is the checkpoint it serves, not its address: a server restarted on another port
+    (the main job picks free ports) resumes the folder, another checkpoint on the same port does not.
+    """
     p = cfg.worker.policy
     return {"suite": cfg.suite, "seed": cfg.seed, "policy": p.kind,
-            "target": p.target if p.kind == "served" else "", "max_policy_steps": cfg.worker.max_policy_steps}
+            "model": _served_model(p) if p.kind == "served" else "",
+            "max_policy_steps": cfg.worker.max_policy_steps}
 
 
 def run_eval(cfg: EvalConfig, make_worker: Callable[[int], object] | None = None,
