@@ -188,6 +188,12 @@ class SlotVLAPolicy:
             raise ValueError("step needs at least one episode")
         self.check_inputs(images, proprio, b)
         dev = self.device
+        if dev.type == "cpu":
+            # Trained weights drive some activations (slot attention, GRU, softmax tails) into denormal
+            # floats, which x86 computes ~100x slower: a step of the trained tiny ORC took 17 ms instead
+            # of 12. Flush them to zero (the CPU's FTZ/DAZ flags, per thread, so set on the thread that
+            # steps); the actions do not change.
+            torch.set_flush_denormal(True)
         img = torch.from_numpy(images).to(dev).permute(0, 1, 4, 2, 3).float().div_(255.0)  # (B, n_cam, 3, H, W)
         prop = torch.from_numpy(np.ascontiguousarray(proprio, dtype=np.float32)).to(dev)
         lengths = [s.language.shape[0] for s in states]
