@@ -103,8 +103,12 @@ def run_step(
 class SlotVLAPolicy:
     """A SlotVLA model ready to serve: input checks, per-episode state, batched greedy steps."""
 
-    def __init__(self, model: SlotVLA, device: str | torch.device = "cpu", digest: str = ""):
+    def __init__(
+        self, model: SlotVLA, device: str | torch.device = "cpu", digest: str = "", flush_denormal: bool = True
+    ):
+        """`flush_denormal`: on a CPU, compute denormal floats as zero during steps (see `step`)."""
         self.model = model.to(device).eval()
+        self.flush_denormal = flush_denormal
         self.cfg: ModelConfig = model.cfg
         self.device = torch.device(device)
         self.tokenizer = InstructionTokenizer(self.cfg.vocab_size, self.cfg.max_language_tokens)
@@ -135,11 +139,13 @@ class SlotVLAPolicy:
         )
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> SlotVLAPolicy:
+    def from_checkpoint(
+        cls, path: str | Path, device: str | torch.device = "cpu", flush_denormal: bool = True
+    ) -> SlotVLAPolicy:
         from slotvla.checkpoint import WEIGHTS_FILE, file_digest, load_checkpoint
 
         model = load_checkpoint(path, device)
-        return cls(model, device, digest=file_digest(Path(path) / WEIGHTS_FILE))
+        return cls(model, device, digest=file_digest(Path(path) / WEIGHTS_FILE), flush_denormal=flush_denormal)
 
     @classmethod
     def from_model(cls, model: SlotVLA, device: str | torch.device = "cpu") -> SlotVLAPolicy:
@@ -189,11 +195,11 @@ class SlotVLAPolicy:
         self.check_inputs(images, proprio, b)
         dev = self.device
         if dev.type == "cpu":
-            # Trained weights drive some activations (slot attention, GRU, softmax tails) into denormal
-            # floats, which x86 computes ~100x slower: a step of the trained tiny ORC took 17 ms instead
-            # of 12. Flush them to zero (the CPU's FTZ/DAZ flags, per thread, so set on the thread that
-            # steps); the actions do not change.
-            torch.set_flush_denormal(True)
+            # Trained weights drive some activations into denormal floats, which x86 computes far
+            # slower: a step of the trained tiny ORC took 17 ms instead of 11.4. Flush them to zero (the
+            # CPU's FTZ/DAZ flags are per thread, so set on the thread that steps, every step); the
+            # actions do not change (tests/test_policy.py).
+            torch.set_flush_denormal(self.flush_denormal)
         img = torch.from_numpy(images).to(dev).permute(0, 1, 4, 2, 3).float().div_(255.0)  # (B, n_cam, 3, H, W)
         prop = torch.from_numpy(np.ascontiguousarray(proprio, dtype=np.float32)).to(dev)
         lengths = [s.language.shape[0] for s in states]

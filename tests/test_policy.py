@@ -129,3 +129,23 @@ def test_episode_memory_is_small(orc):
     # language (M, d) + noise (K, d) + slots (K, d), float32
     expected = (len(orc.tokenizer.encode("put the bowl on the plate")) + 2 * orc.cfg.num_slots) * orc.cfg.d_model * 4
     assert state.nbytes() == expected
+
+
+def test_flushing_denormals_leaves_the_default_checkpoints_actions_unchanged():
+    from pathlib import Path
+
+    ckpt = Path(__file__).resolve().parents[1] / "checkpoints" / "slotvla-orc-tiny"
+    flushed = SlotVLAPolicy.from_checkpoint(ckpt)
+    exact = SlotVLAPolicy.from_checkpoint(ckpt, flush_denormal=False)
+    rng = np.random.default_rng(0)
+    size = flushed.spec.image_size
+    states = [p.new_episode("pick up the butter and place it in the basket", 0) for p in (flushed, exact)]
+    try:
+        for _ in range(20):  # slots carried, so differences would compound
+            images = rng.integers(0, 256, (1, 1, size, size, 3), dtype=np.uint8)
+            proprio = rng.normal(0, 0.1, (1, 8)).astype(np.float32)
+            a, b = (p.step([s], images, proprio) for p, s in zip((flushed, exact), states, strict=True))
+            np.testing.assert_allclose(a.actions, b.actions, atol=1e-6)
+            states = [a.states[0], b.states[0]]
+    finally:
+        torch.set_flush_denormal(False)  # the flag is per thread: leave this one as other tests expect
