@@ -364,24 +364,22 @@ class Drawer:
 
 def _move_pose(expert, goal, approach, closing, tol: float, rot_tol: float = 0.08):
     """Step toward a position and a tilted hand orientation until both are reached or the hand stalls."""
+    from slotvla.libero.expert import STALL_STEPS  # expert.py imports this module
+
     errors: list[float] = []
     for _ in range(expert.config.waypoint_steps):
         err = float(np.linalg.norm(goal - expert.scene.eef_pos()))
         if err < tol and np.linalg.norm(_pose_rot_error(expert, approach, closing)) < rot_tol:
             return
         errors.append(err)
-        if len(errors) > 2 * 12 and errors[-25] - err < 0.002 and err < 0.05:
+        # twice the expert's stall window: a tilted hand turns while it moves, so it is given longer
+        if len(errors) > 2 * STALL_STEPS and errors[-2 * STALL_STEPS - 1] - err < 0.002 and err < 0.05:
             return
         yield _toward_pose(expert, goal, approach, closing)
 
 
 def _toward_pose(expert, goal, approach, closing) -> np.ndarray:
-    from slotvla.libero.expert import POS_SCALE, ROT_SCALE
-
-    cfg = expert.config
-    dpos = np.clip(cfg.pos_gain * (goal - expert.scene.eef_pos()) / POS_SCALE, -cfg.max_speed, cfg.max_speed)
-    drot = np.clip(cfg.rot_gain * _pose_rot_error(expert, approach, closing) / ROT_SCALE, -1.0, 1.0)
-    return np.r_[dpos, drot, CLOSE]
+    return expert._action(goal, _pose_rot_error(expert, approach, closing), CLOSE)
 
 
 def _pose_rot_error(expert, approach, closing) -> np.ndarray:

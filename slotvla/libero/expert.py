@@ -297,9 +297,13 @@ class ScriptedExpert:
 
     def _toward(self, goal: np.ndarray, gripper: float, closing) -> np.ndarray:
         """One action that moves the grip site toward `goal`, pointing down, fingers closing along `closing`."""
+        return self._action(goal, self._rot_error(closing), gripper)
+
+    def _action(self, goal: np.ndarray, rot_error: np.ndarray, gripper: float) -> np.ndarray:
+        """One OSC_POSE action: the grip site toward `goal`, the hand turned by `rot_error` (world axis-angle)."""
         cfg = self.config
         dpos = np.clip(cfg.pos_gain * (goal - self.scene.eef_pos()) / POS_SCALE, -cfg.max_speed, cfg.max_speed)
-        drot = np.clip(cfg.rot_gain * self._rot_error(closing) / ROT_SCALE, -1.0, 1.0)
+        drot = np.clip(cfg.rot_gain * rot_error / ROT_SCALE, -1.0, 1.0)
         return np.r_[dpos, drot, gripper]
 
     def _hold(self, gripper: float) -> np.ndarray:
