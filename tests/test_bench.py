@@ -52,3 +52,22 @@ def test_percentiles_and_config_checks():
     assert p["p50"] == 3.0 and p["p99"] > p["p90"] > p["p50"] and p["mean"] == 22.0
     with pytest.raises(ValueError, match="episodes is 0"):
         BenchConfig(checkpoint="x", episodes=0)
+
+
+def test_one_episode_bench_measures_the_gap_pairwise(checkpoint, tmp_path):
+    from slotvla.cli import main
+
+    out = tmp_path / "bench1.json"
+    argv = ["bench", "--checkpoint", str(checkpoint), "--episodes", "1", "--steps", "6", "--warmup-steps", "1",
+            "--json", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    r = json.loads(out.read_text())
+    pairs = r["interleaved"]
+    assert pairs["steps"] == 6
+    assert pairs["latency_ms_p50"] > 0 and pairs["inprocess_latency_ms_p50"] > 0
+    assert pairs["gap_ms"]["p50"] <= pairs["gap_ms"]["p90"]
+    # the headline gap is the pairwise one; the back-to-back difference of p50s stays beside it
+    assert r["grpc_minus_inprocess_p50_ms"] == pairs["gap_ms"]["p50"]
+    assert r["grpc_minus_inprocess_p50_ms_back_to_back"] == pytest.approx(
+        r["latency_ms"]["p50"] - r["inprocess_latency_ms_p50"], abs=2e-3
+    )

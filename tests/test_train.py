@@ -229,3 +229,50 @@ def test_as_variant_is_refused_without_a_stage1_checkpoint(tmp_path, capsys):
 
     with pytest.raises(SystemExit, match="--as-variant needs --stage 2 and --init"):
         main(["train", "--stage", "1", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--as-variant", "oc"])
+
+
+def test_fed_token_noise_replaces_about_that_share_of_the_fed_bins_with_valid_bins():
+    from slotvla.train.stage2 import corrupt_fed_bins
+
+    torch.manual_seed(0)
+    bins = torch.randint(0, 256, (64, 4, 7))
+    assert torch.equal(corrupt_fed_bins(bins, 0.0, 256), bins)
+    half = corrupt_fed_bins(bins, 0.5, 256)
+    changed = (half != bins).float().mean().item()
+    assert 0.4 < changed < 0.55  # a random bin equals the true one 1/256 of the time
+    every = corrupt_fed_bins(bins, 1.0, 256)
+    assert (every != bins).float().mean().item() > 0.98
+    assert every.min() >= 0 and every.max() < 256 and every.dtype == torch.int64
+
+
+def test_fed_token_noise_acts_only_while_training_and_never_on_the_targets():
+    model = _model()
+    codec = ActionCodec((-1.0,) * 7, (1.0,) * 7)
+    batch = collate([_data()[i] for i in range(2)])
+    clean, noisy = Stage2Objective(codec), Stage2Objective(codec, fed_token_noise=1.0)
+
+    def loss(objective):
+        torch.manual_seed(1)  # the same slot noise for both objectives
+        return objective(model, batch, torch.device("cpu"))[0]["loss"].item()
+
+    model.eval()
+    assert loss(noisy) == loss(clean)
+    model.train()
+    assert loss(noisy) != loss(clean)
+    with pytest.raises(ValueError, match="fed_token_noise"):
+        Stage2Objective(codec, fed_token_noise=1.5)
+
+
+def test_proprio_statistics_are_validated_and_applied_in_the_decoder_prefix():
+    with pytest.raises(ValueError, match="proprio_mean and proprio_std"):
+        preset_config("orc", "tiny", proprio_mean=(0.0,) * 8)
+    with pytest.raises(ValueError, match="proprio_std must be > 0"):
+        preset_config("orc", "tiny", proprio_mean=(0.0,) * 8, proprio_std=(0.0,) * 8)
+    with pytest.raises(ValueError, match="need 8 values"):
+        preset_config("orc", "tiny", proprio_mean=(0.0,) * 7, proprio_std=(1.0,) * 7)
+    model = _model()
+    proprio = torch.randn(3, 8)
+    assert torch.equal(model.normalize_proprio(proprio), proprio)  # no statistics: o_t as is
+    mean, std = tuple(range(8)), (2.0,) * 8
+    model.cfg = model.cfg.replace(proprio_mean=mean, proprio_std=std)
+    assert torch.allclose(model.normalize_proprio(proprio), (proprio - torch.tensor(mean)) / 2.0)

@@ -79,6 +79,14 @@ def test_both_stages_reduce_every_loss_on_real_frames(plus_root, tmp_path):
     assert last < first, f"stage 2 loss_action: first 25 steps {first:.4f}, last 25 {last:.4f}"
     model = load_checkpoint(tmp_path / "s2")
     assert model.cfg.action_q99 != (1.0,) * 7  # the normaliser came from the data
+    # so did the proprio statistics: standardised, the training frames' proprio has mean 0 and std 1
+    from slotvla.data.dataset import LiberoPlusWindows
+
+    proprio = torch.from_numpy(LiberoPlusWindows(plus_root, window=2, split="all").proprio())
+    z = model.normalize_proprio(proprio)
+    assert z.mean(0).abs().max() < 1e-3
+    moving = proprio.std(0) > 1e-3  # dimensions whose std was not floored
+    assert torch.allclose(z.std(0, unbiased=False)[moving], torch.ones(int(moving.sum())), atol=1e-3)
     card = (tmp_path / "s2" / "README.md").read_text()
     assert "## Stage 1" in card and "## Stage 2" in card and "frames/s" in card
     runs = json.loads((tmp_path / "s2" / "training.json").read_text())["runs"]

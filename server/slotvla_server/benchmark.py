@@ -6,6 +6,11 @@
 2. The same checkpoint is then stepped in this process, with no gRPC, at exactly the batch sizes the
    server used: that is the ceiling serving can reach, and `serving_efficiency` is the ratio.
 3. One episode in-process at batch 1 gives the latency floor (`inprocess_latency_ms_p50`).
+4. With one episode, a last phase alternates one gRPC call and one in-process step of the same frames,
+   pair by pair: `grpc_minus_inprocess_p50_ms` is the median of the per-pair differences. A difference
+   of two ~12 ms latencies measured minutes apart moves by more than the 2 ms it is meant to show on
+   a shared VM (the machine's speed drifts from minute to minute); measured pairwise, the drift and
+   the cache state hit both sides of each pair alike. The back-to-back figure is kept beside it.
 
 With `repeats` > 1, steps 1 and 2 alternate and the best of each is reported (each repeat too), so
 that load from other jobs on a shared machine hits both sides alike.
@@ -238,6 +243,25 @@ def _inprocess(policy, obs, batches: list[int], single_steps: int):
     return throughput, lat
 
 
+def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding: str) -> list[tuple[float, float]]:
+    """One episode over gRPC and one in-process, stepped in turn on the same frames -> (gRPC round
+    trip ms, in-process step ms) per step. Neither side runs while the other does."""
+    imgs, prop = obs[0]
+    cams = list(policy.spec.cameras)
+    state = policy.new_episode(INSTRUCTION, 0)
+    pairs = []
+    with client.start_episode(INSTRUCTION, seed=0) as ep:
+        for k in range(steps):
+            frame = imgs[k % len(imgs)]
+            r = ep.act(frame, prop[k % len(prop)], encoding=encoding)
+            images = np.stack([frame[c] for c in cams])[None]  # (1, n_cameras, H, W, 3)
+            proprio = prop[k % len(prop)][None]
+            t0 = time.perf_counter()
+            state = policy.step([state], images, proprio).states[0]
+            pairs.append((r.round_trip_ms, (time.perf_counter() - t0) * 1e3))
+    return pairs
+
+
 def _state_bytes(metrics_port: int | None) -> float | None:
     """The server's own count of bytes held by live episodes (slotvla_episode_state_bytes)."""
     if metrics_port is None:
@@ -370,6 +394,7 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
         if policy is not None:
             inproc = max(one["inprocess"] for one in repeats)
             p50_1 = min(float(np.percentile(one["lat1"], 50)) for one in repeats)
+            back_to_back_gap = result["latency_ms"]["p50"] - p50_1
             result.update(
                 inprocess_throughput_steps_per_s=round(inproc, 2),
                 serving_efficiency=round(best["throughput"] / inproc, 3),
@@ -379,7 +404,8 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
                 ),
                 inprocess_latency_ms_p50=round(p50_1, 3),
                 # meaningful with --episodes 1: what gRPC, decoding and the batcher add to one step
-                grpc_minus_inprocess_p50_ms=round(result["latency_ms"]["p50"] - p50_1, 3),
+                grpc_minus_inprocess_p50_ms=round(back_to_back_gap, 3),
+                grpc_minus_inprocess_p50_ms_back_to_back=round(back_to_back_gap, 3),
                 each_repeat=[
                     {
                         "throughput_steps_per_s": round(one["throughput"], 2),
@@ -391,6 +417,17 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
                     for one in repeats
                 ],
             )
+        if policy is not None and cfg.episodes == 1:
+            log(f"interleaved: 1 episode x {cfg.steps} steps, one gRPC call then one in-process step")
+            pairs = _interleaved_single(client, policy, obs, cfg.steps, cfg.encoding)
+            gaps = [g - i for g, i in pairs]
+            result["interleaved"] = {
+                "steps": len(pairs),
+                "latency_ms_p50": round(float(np.percentile([g for g, _ in pairs], 50)), 3),
+                "inprocess_latency_ms_p50": round(float(np.percentile([i for _, i in pairs], 50)), 3),
+                "gap_ms": percentiles(gaps),
+            }
+            result["grpc_minus_inprocess_p50_ms"] = result["interleaved"]["gap_ms"]["p50"]
         if cfg.idle_episodes:
             if pid is None:
                 raise ValueError(

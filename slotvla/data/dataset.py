@@ -140,6 +140,11 @@ class LiberoPlusWindows(Dataset):
             out.append(np.asarray(self._file(ep.path)["data"][ep.key]["actions"], dtype=np.float32))
         return np.concatenate(out) if out else np.zeros((0, 7), np.float32)
 
+    def proprio(self) -> np.ndarray:
+        """(N, P) float32: every kept proprio vector of the split's episodes (for its mean / std)."""
+        out = [np.asarray(self._file(ep.path)["data"][ep.key]["proprio"], dtype=np.float32) for ep in self.episodes]
+        return np.concatenate(out) if out else np.zeros((0, 8), np.float32)
+
 
 def collate(items: list[dict]) -> dict:
     """Stack items into a batch: tensors gain a leading B axis, strings become lists."""

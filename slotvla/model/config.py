@@ -75,6 +75,10 @@ class ModelConfig:
     # q01 / q99 of each action dimension in the training data; the last (gripper) is not normalised.
     action_q01: tuple[float, ...] = (-1.0,) * 7
     action_q99: tuple[float, ...] = (1.0,) * 7
+    # mean / std of each proprio dimension in the training data (stage 2 sets them); the decoder reads
+    # (o_t - mean) / std. None: o_t as is (checkpoints trained before normalisation).
+    proprio_mean: tuple[float, ...] | None = None
+    proprio_std: tuple[float, ...] | None = None
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
 
     def __post_init__(self) -> None:
@@ -93,6 +97,13 @@ class ModelConfig:
             problems.append(f"action_q01/action_q99 need {self.action_dim} values each")
         elif any(hi <= lo for lo, hi in zip(self.action_q01[:-1], self.action_q99[:-1], strict=True)):
             problems.append("action_q99 must be greater than action_q01 in every normalised dimension")
+        if (self.proprio_mean is None) != (self.proprio_std is None):
+            problems.append("proprio_mean and proprio_std are set together or not at all")
+        elif self.proprio_mean is not None:
+            if len(self.proprio_mean) != self.proprio_dim or len(self.proprio_std) != self.proprio_dim:
+                problems.append(f"proprio_mean/proprio_std need {self.proprio_dim} values each")
+            elif min(self.proprio_std) <= 0:
+                problems.append("proprio_std must be > 0 in every dimension")
         if self.encoder.kind == "conv" and self.image_size % (2 * self.encoder.grid):
             problems.append(f"image_size {self.image_size} is not a multiple of 2 * grid ({2 * self.encoder.grid})")
         if problems:

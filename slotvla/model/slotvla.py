@@ -124,6 +124,7 @@ class SlotVLA(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """[visual; P; o_t] as decoder embeddings (B, L, D) and their validity (B, L) bool."""
         b = proprio.shape[0]
+        proprio = self.normalize_proprio(proprio)
         visual = self.visual_proj(perception.visual_tokens) + self.type_embed(perception.visual_types)
         lang = self.language_proj(language) + self.type_embed.weight[_LANGUAGE]
         prop = self.proprio_proj(proprio).unsqueeze(1) + self.type_embed.weight[_PROPRIO]  # (B, 1, D)
@@ -131,6 +132,18 @@ class SlotVLA(nn.Module):
         ones = language_valid.new_ones
         valid = torch.cat([ones(b, visual.shape[1]), language_valid, ones(b, 1)], dim=1)
         return embeds, valid
+
+    def normalize_proprio(self, proprio: torch.Tensor) -> torch.Tensor:
+        """o_t (B, P) in env units -> (o_t - mean) / std with the training data's statistics.
+
+        Raw, the gripper fingers' opening (0.039 m open, 0.028 m holding a can) is a hundredth of the
+        eef axis-angle's scale, so the decoder barely sees whether it holds the object.
+        """
+        if self.cfg.proprio_mean is None:
+            return proprio
+        mean = torch.tensor(self.cfg.proprio_mean, dtype=proprio.dtype, device=proprio.device)
+        std = torch.tensor(self.cfg.proprio_std, dtype=proprio.dtype, device=proprio.device)
+        return (proprio - mean) / std
 
     def action_logits(self, prefix: torch.Tensor, valid: torch.Tensor, target_bins: torch.Tensor) -> torch.Tensor:
         """Teacher-forced logits (B, 7, bins) for the cross-entropy of stage 2."""

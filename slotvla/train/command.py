@@ -45,6 +45,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1 on CPU)")
     p.add_argument("--track-temperature", type=float, default=0.1, help="tau of the tracking loss")
     p.add_argument("--track-gap", type=int, default=1, help="frames apart that still count as nearby")
+    p.add_argument(
+        "--no-proprio-norm",
+        action="store_true",
+        help="stage 2: feed the decoder raw proprio instead of standardising it with the data's mean / std",
+    )
+    p.add_argument(
+        "--fed-token-noise",
+        type=float,
+        default=0.0,
+        help="stage 2: probability that a teacher-forced action token is replaced by a random bin",
+    )
     p.add_argument("--quality-windows", type=int, default=256, help="val windows for stage-1 quality")
     p.add_argument("--json", default=None, metavar="FILE", help="write the summary JSON to FILE ('-': stdout)")
 
@@ -89,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
         track_temperature=args.track_temperature,
         track_gap=args.track_gap,
         quality_windows=args.quality_windows,
+        fed_token_noise=args.fed_token_noise,
+        normalize_proprio=not args.no_proprio_norm,
         command="slotvla " + shlex.join(sys.argv[1:]),
     )
     summary = run_training(request)

@@ -46,6 +46,8 @@ class TrainRequest:
     seed: int = 0
     track_temperature: float = 0.1
     track_gap: int = 1
+    normalize_proprio: bool = True  # stage 2: the decoder reads o_t standardised with the data's statistics
+    fed_token_noise: float = 0.0  # stage 2: chance a teacher-forced action token is a random bin
     quality_windows: int = 256
     command: str | None = None  # recorded in the model card; defaults to this process's argv
 
@@ -110,6 +112,19 @@ def dataset_actions(dataset) -> torch.Tensor:
         return torch.as_tensor(np.asarray(dataset.actions()), dtype=torch.float32)
     # any other dataset of windows: each frame counts once per window it appears in
     return torch.cat([torch.as_tensor(dataset[i]["actions"]) for i in range(len(dataset))])
+
+
+def proprio_statistics(dataset, floor: float = 1e-3) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Per-dimension mean and std of the dataset's proprio vectors; std is floored at `floor` so a
+    dimension that never moves in the data (a locked joint) does not blow up at serving time."""
+    if hasattr(dataset, "proprio"):
+        values = np.asarray(dataset.proprio(), dtype=np.float64)
+    else:
+        values = torch.cat([torch.as_tensor(dataset[i]["proprio"]) for i in range(len(dataset))]).double().numpy()
+    if len(values) == 0:
+        raise ValueError("the training data has no proprio vectors to normalise with")
+    mean, std = values.mean(0), np.maximum(values.std(0), floor)
+    return tuple(float(x) for x in mean), tuple(float(x) for x in std)
 
 
 def _episode_count(dataset) -> int | str:
@@ -177,8 +192,11 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
         from slotvla.train.stage2 import Stage2Objective, freeze_stage1, stage2_parameters
 
         q01, q99 = percentiles(dataset_actions(train_set).numpy())
-        model.cfg = model.cfg.replace(action_q01=q01, action_q99=q99)
-        objective = Stage2Objective(ActionCodec(q01, q99, model.cfg.action_bins))
+        changes = {"action_q01": q01, "action_q99": q99}
+        if req.normalize_proprio:
+            changes["proprio_mean"], changes["proprio_std"] = proprio_statistics(train_set)
+        model.cfg = model.cfg.replace(**changes)
+        objective = Stage2Objective(ActionCodec(q01, q99, model.cfg.action_bins), req.fed_token_noise)
         trainable, prepare = stage2_parameters(model), freeze_stage1
         metrics = lambda ex: {"bin_accuracy": float(ex["bin_accuracy"])}  # noqa: E731
     extra = {"model_config": model.cfg.to_dict(), "window": req.window, "data": str(req.data)}

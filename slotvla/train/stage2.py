@@ -35,11 +35,33 @@ def freeze_stage1(model: SlotVLA) -> None:
             p.requires_grad_(False)
 
 
-class Stage2Objective:
-    """Cross-entropy of the teacher-forced action logits at every frame of the window."""
+def corrupt_fed_bins(bins: Tensor, probability: float, n_bins: int) -> Tensor:
+    """bins (..., 7) int64 -> a copy where each entry is, with `probability`, a uniformly random bin.
 
-    def __init__(self, codec: ActionCodec) -> None:
+    Teacher forcing feeds the decoder the demo's earlier action tokens. The scripted expert's dimensions
+    move together (a phase shows in all of them), so a decoder fed the true tokens learns to read the
+    later dimensions, the gripper among them, off the earlier ones instead of off the observation, and
+    greedy decoding then compounds its own first mistakes. Fed tokens that are sometimes noise make
+    every dimension answerable from [S_t; R_t; P; o_t].
+    """
+    if probability <= 0:
+        return bins
+    noise = torch.randint_like(bins, n_bins)
+    return torch.where(torch.rand(bins.shape, device=bins.device) < probability, noise, bins)
+
+
+class Stage2Objective:
+    """Cross-entropy of the teacher-forced action logits at every frame of the window.
+
+    `fed_token_noise`: the probability that a fed (teacher-forced) action token is replaced by a random
+    bin while training; the loss always scores against the demo's own bins.
+    """
+
+    def __init__(self, codec: ActionCodec, fed_token_noise: float = 0.0) -> None:
+        if not 0.0 <= fed_token_noise <= 1.0:
+            raise ValueError(f"fed_token_noise is {fed_token_noise}, expected a probability in [0, 1]")
         self.codec = codec
+        self.fed_token_noise = fed_token_noise
 
     def __call__(self, model: SlotVLA, batch: dict, device: torch.device) -> tuple[dict[str, Tensor], dict]:
         images = camera_images(model, batch["images"].to(device, non_blocking=True))  # (B, T, 1, 3, H, W)
@@ -48,10 +70,11 @@ class Stage2Objective:
         proprio = batch["proprio"].to(device).float()  # (B, T, P)
         text = encode_instructions(model, list(batch["instruction"]), device)
         frames = rollout(model, images, text, slot_noise(model, b, device))
+        fed = corrupt_fed_bins(bins, self.fed_token_noise if model.training else 0.0, self.codec.bins)
         logits = []
         for i, p in enumerate(frames):
             prefix, valid = model.decoder_prefix(p, text.language, text.valid, proprio[:, i])
-            logits.append(model.action_logits(prefix, valid, bins[:, i]))  # (B, 7, n_bins)
+            logits.append(model.action_logits(prefix, valid, fed[:, i]))  # (B, 7, n_bins)
         logits_t = torch.stack(logits, 1)  # (B, T, 7, n_bins)
         loss = action_loss(logits_t, bins)
         with torch.no_grad():

@@ -75,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
             "serving_efficiency_paired_median",
             "inprocess_latency_ms_p50",
             "grpc_minus_inprocess_p50_ms",
+            "grpc_minus_inprocess_p50_ms_back_to_back",
+            "interleaved",
             "mean_batch_size",
             "visual_tokens_per_step",
             "gflops_per_step",
