@@ -276,3 +276,27 @@ def test_proprio_statistics_are_validated_and_applied_in_the_decoder_prefix():
     mean, std = tuple(range(8)), (2.0,) * 8
     model.cfg = model.cfg.replace(proprio_mean=mean, proprio_std=std)
     assert torch.allclose(model.normalize_proprio(proprio), (proprio - torch.tensor(mean)) / 2.0)
+
+
+def _record(stage: int, out: str, steps: int, init: str | None = None) -> dict:
+    return {"stage": stage, "out": out, "end_step": steps, "start_step": 0, "init": init, "data": "d",
+            "split": "train", "windows": 10, "window": 4, "episodes": 2, "command": f"slotvla train --out {out}",
+            "batch_size": 8, "world": 1, "lr": 1e-3, "device": "cpu", "seed": 0, "wall_s": 1.0,
+            "frames_per_s": 9.0, "final": {"loss": 1.0}, "quality": None}  # fmt: skip
+
+
+def test_history_keeps_a_continued_stage_and_replaces_a_resumed_chunk():
+    from slotvla.model.config import preset_config
+    from slotvla.train.card import history_after, render_card
+
+    s1, s2 = _record(1, "s1", 100), _record(2, "s2", 200, init="s1")
+    more = _record(2, "s2b", 300, init="s2")
+    # stage 2 started from a stage-2 checkpoint: its whole history stays, the new run comes after
+    runs = history_after([s1, s2], more, continued=True)
+    assert [r["out"] for r in runs] == ["s1", "s2", "s2b"]
+    card = render_card(preset_config("orc", "tiny").to_dict(), runs)
+    assert "## Stage 2 (200 steps)" in card and "## Stage 2, continued from `s2` (300 more steps)" in card
+    # the same command again in the same folder: the folder's own earlier chunk is replaced
+    assert [r["out"] for r in history_after([s1, s2], _record(2, "s2", 200), continued=False)] == ["s1", "s2"]
+    # a fresh stage 2 on a stage-1 checkpoint
+    assert [r["out"] for r in history_after([s1], s2, continued=True)] == ["s1", "s2"]

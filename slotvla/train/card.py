@@ -29,6 +29,18 @@ def write_history(ckpt_dir: str | Path, runs: list[dict[str, Any]]) -> None:
     Path(ckpt_dir, HISTORY_FILE).write_text(json.dumps({"runs": runs}, indent=2) + "\n")
 
 
+def history_after(base: list[dict[str, Any]], record: dict[str, Any], continued: bool) -> list[dict[str, Any]]:
+    """The training history of a checkpoint that `record`'s run just wrote.
+
+    base: the records of --init's checkpoint when `continued` (the run started from those weights, so
+    all of them stay, a same-stage run included: training continued from it), else of the output
+    folder itself, whose same-stage records are this run's own earlier chunks and are replaced.
+    """
+    stage = record["stage"]
+    kept = [r for r in base if r["stage"] < stage or (continued and r["stage"] == stage)]
+    return [*kept, record]
+
+
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
@@ -51,11 +63,16 @@ def render_card(cfg: dict[str, Any], runs: list[dict[str, Any]], previous_card: 
         f"action q01 {q01}, q99 {q99}",
         "",
     ]
+    stages_seen: set[int] = set()
     for run in runs:
         resumed = f" (this process resumed at step {run['start_step']})" if run.get("resumed") else ""
         losses = ", ".join(f"{k} {_fmt(v)}" for k, v in sorted(run["final"].items()) if k.startswith("loss"))
+        title = f"## Stage {run['stage']} ({run['end_step']} steps)"
+        if run["stage"] in stages_seen:
+            title = f"## Stage {run['stage']}, continued from `{run.get('init')}` ({run['end_step']} more steps)"
+        stages_seen.add(run["stage"])
         lines += [
-            f"## Stage {run['stage']} ({run['end_step']} steps)",
+            title,
             "",
             f"- data: `{run['data']}` split `{run['split']}`: {run['windows']} windows of "
             f"{run['window']} frames from {run['episodes']} episodes",

@@ -151,7 +151,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
     """Train one stage as requested; write the checkpoint, log, plot and card; return the summary."""
     from slotvla.actions import ActionCodec, percentiles
     from slotvla.checkpoint import CARD_FILE, save_checkpoint
-    from slotvla.train.card import read_history, render_card, write_history
+    from slotvla.train.card import history_after, read_history, render_card, write_history
     from slotvla.train.distributed import barrier, setup_runtime, teardown
     from slotvla.train.losses import Stage1Weights
     from slotvla.train.trainer import TrainConfig, fit
@@ -243,6 +243,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "window": req.window,
             "episodes": _episode_count(train_set),
             "command": req.command or "slotvla " + shlex.join(sys.argv[1:]),
+            "init": req.init,
             "batch_size": req.batch_size,
             "lr": req.lr,
             "seed": req.seed,
@@ -251,7 +252,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "wall_s": result.wall_s + (earlier[-1]["wall_s"] if earlier and result.resumed else 0.0),
             "quality_split": "val" if req.split == "train" else "val (also trained on: --split all)",
         }
-        runs = [r for r in base if r["stage"] < req.stage] + [record]
+        runs = history_after(base, record, continued=req.init is not None)
         previous = (out / CARD_FILE).read_text() if (out / CARD_FILE).is_file() else None
         save_checkpoint(model, out, render_card(model.cfg.to_dict(), runs, previous))
         write_history(out, runs)
