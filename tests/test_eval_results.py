@@ -159,3 +159,22 @@ def test_comparison_table_puts_runs_side_by_side_and_refuses_mismatches(tmp_path
         (tmp_path / name / "summary.json").write_text(json.dumps(s))
     assert main(["eval-table", str(tmp_path / "orc"), str(tmp_path / "oc"), "--labels", "ORC,OC"]) == 0
     assert main(["eval-table", str(tmp_path / "missing")]) == 2
+
+
+def test_comparison_table_of_a_trial_range_is_recomputed_from_the_episode_log(tmp_path, capsys):
+    from slotvla.cli import main
+
+    tasks = [{"task_num": 1, "task": "a", "instruction": "do a"}, {"task_num": 2, "task": "b", "instruction": "do b"}]
+    records = [_record("a", 0, True), _record("a", 1, True), _record("a", 2, False), _record("a", 3, False),
+               _record("b", 0, False), _record("b", 1, False), _record("b", 2, True), _record("b", 3, True)]
+    log = EpisodeLog(tmp_path / "run")
+    for r in records:
+        log.append(r)
+    whole = build_summary("libero_goal", tasks, records, [{"eval_s": 1.0, "env_steps": 9}], {"label": "orc"}, 8)
+    (tmp_path / "run" / "summary.json").write_text(json.dumps(whole))
+    assert main(["eval-table", str(tmp_path / "run"), "--trials", "2:4"]) == 0
+    rows = [x for x in capsys.readouterr().out.splitlines() if x.startswith("| ")]
+    # trials 2-3 only: task a failed both, task b succeeded both (over all four trials each is 0.50)
+    assert rows[1:] == ["| **Average** | 0.50 |", "| **No. Token** | 20 |", "| Task 1 | 0.00 |", "| Task 2 | 1.00 |"]
+    assert main(["eval-table", str(tmp_path / "run"), "--trials", "3:1"]) == 2
+    assert "expected A:B" in capsys.readouterr().err

@@ -4,6 +4,8 @@
 
 Reads each folder's `summary.json` (written by `slotvla eval`) and prints one Markdown table:
 Average, No. Token, then Task 1-N in the paper's numbering, and a line per run with its budget.
+`--trials 10:20` tables only trials 10-19 of each run, recomputed from its `episodes.jsonl` (e.g. the
+trials whose initial states no training demo started from).
 """
 
 from __future__ import annotations
@@ -19,18 +21,46 @@ HELP = "print the paper's results table with one column per `slotvla eval` resul
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", help="results folders of `slotvla eval` (each holds summary.json)")
     p.add_argument("--labels", default=None, help="comma-separated column names (default: each run's policy label)")
+    p.add_argument("--trials", default=None, metavar="A:B", help="only trials A..B-1 of each run (default: all)")
+
+
+def parse_trial_range(text: str) -> tuple[int, int]:
+    """'10:20' -> (10, 20); raises ValueError saying what was expected."""
+    parts = text.split(":")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts) or int(parts[0]) >= int(parts[1]):
+        raise ValueError(f"--trials {text!r}: expected A:B with integers 0 <= A < B, e.g. 10:20")
+    return int(parts[0]), int(parts[1])
+
+
+def restrict_to_trials(folder: Path, summary: dict, lo: int, hi: int) -> dict:
+    """The folder's summary recomputed over its final records of trials lo..hi-1 only."""
+    from slotvla_eval.results import EPISODES, final_records, read_jsonl
+    from slotvla_eval.summary import build_summary
+
+    finals = [r for r in final_records(read_jsonl(folder / EPISODES)).values() if lo <= r["trial"] < hi]
+    tasks = [{"task": name, "task_num": t["task_num"], "instruction": t["instruction"]}
+             for name, t in summary["per_task"].items()]  # fmt: skip
+    return build_summary(summary["suite"], tasks, finals, [], summary["policy"], planned=len(tasks) * (hi - lo))
 
 
 def run(args: argparse.Namespace) -> int:
     from slotvla_eval.summary import comparison_markdown
 
+    trials = None
+    if args.trials:
+        try:
+            trials = parse_trial_range(args.trials)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     summaries = []
     for folder in args.runs:
         path = Path(folder) / "summary.json"
         if not path.is_file():
             print(f"error: {path} does not exist; expected a folder written by `slotvla eval --out`", file=sys.stderr)
             return 2
-        summaries.append(json.loads(path.read_text()))
+        summary = json.loads(path.read_text())
+        summaries.append(summary if trials is None else restrict_to_trials(Path(folder), summary, *trials))
     labels = args.labels.split(",") if args.labels else None
     try:
         print(comparison_markdown(summaries, labels), end="")
