@@ -133,17 +133,19 @@ class LiberoPlusWindows(Dataset):
             "episode_key": f"{Path(ep.path).parent.name}/{Path(ep.path).stem}/{ep.key}",
         }
 
+    def frames(self, key: str, width: int) -> np.ndarray:
+        """(N, width) float32: per-frame `key` ("actions", "proprio") of every kept frame of the split's
+        episodes, read without touching the images (for the normalisers' statistics)."""
+        out = [np.asarray(self._file(ep.path)["data"][ep.key][key], dtype=np.float32) for ep in self.episodes]
+        return np.concatenate(out) if out else np.zeros((0, width), np.float32)
+
     def actions(self) -> np.ndarray:
         """(N, 7) float32: every kept action of the split's episodes (for q01/q99 statistics)."""
-        out = []
-        for ep in self.episodes:
-            out.append(np.asarray(self._file(ep.path)["data"][ep.key]["actions"], dtype=np.float32))
-        return np.concatenate(out) if out else np.zeros((0, 7), np.float32)
+        return self.frames("actions", 7)
 
     def proprio(self) -> np.ndarray:
         """(N, P) float32: every kept proprio vector of the split's episodes (for its mean / std)."""
-        out = [np.asarray(self._file(ep.path)["data"][ep.key]["proprio"], dtype=np.float32) for ep in self.episodes]
-        return np.concatenate(out) if out else np.zeros((0, 8), np.float32)
+        return self.frames("proprio", 8)
 
 
 def collate(items: list[dict]) -> dict:

@@ -106,21 +106,23 @@ def _collate():
     return collate
 
 
+def dataset_frames(dataset, key: str) -> torch.Tensor:
+    """(N, D) float32: `key` ("actions" or "proprio") of every kept frame, for the normalisers."""
+    if hasattr(dataset, key):  # LiberoPlusWindows reads them without touching the images
+        return torch.as_tensor(np.asarray(getattr(dataset, key)()), dtype=torch.float32)
+    # any other dataset of windows: each frame counts once per window it appears in
+    return torch.cat([torch.as_tensor(dataset[i][key]) for i in range(len(dataset))]).float()
+
+
 def dataset_actions(dataset) -> torch.Tensor:
     """(N, 7) every kept action of the dataset's episodes, for the q01/q99 normaliser."""
-    if hasattr(dataset, "actions"):  # LiberoPlusWindows reads them without touching the images
-        return torch.as_tensor(np.asarray(dataset.actions()), dtype=torch.float32)
-    # any other dataset of windows: each frame counts once per window it appears in
-    return torch.cat([torch.as_tensor(dataset[i]["actions"]) for i in range(len(dataset))])
+    return dataset_frames(dataset, "actions")
 
 
 def proprio_statistics(dataset, floor: float = 1e-3) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Per-dimension mean and std of the dataset's proprio vectors; std is floored at `floor` so a
     dimension that never moves in the data (a locked joint) does not blow up at serving time."""
-    if hasattr(dataset, "proprio"):
-        values = np.asarray(dataset.proprio(), dtype=np.float64)
-    else:
-        values = torch.cat([torch.as_tensor(dataset[i]["proprio"]) for i in range(len(dataset))]).double().numpy()
+    values = dataset_frames(dataset, "proprio").double().numpy()
     if len(values) == 0:
         raise ValueError("the training data has no proprio vectors to normalise with")
     mean, std = values.mean(0), np.maximum(values.std(0), floor)
