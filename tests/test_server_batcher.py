@@ -150,3 +150,46 @@ def test_steps_go_to_the_model_thread_when_other_episodes_are_active(policy):
 
     asyncio.run(_with_batcher(batcher, go))
     assert batcher.inline_steps == 0
+
+
+def test_step_now_runs_a_lone_episode_at_once_and_declines_when_it_could_batch(policy):
+    state = policy.new_episode("open the drawer", 0)
+    images, proprio = inputs(policy, 60)
+    ref = alone(policy, state, images, proprio)
+    expected = {"n": 1}
+    sizes: list[int] = []
+    batcher = DynamicBatcher(
+        policy, max_batch=8, max_delay_s=30.0, expected=lambda: expected["n"], on_batch=lambda n, s: sizes.append(n)
+    )
+
+    async def go():
+        out = batcher.step_now(state, images, proprio, explain=True)
+        expected["n"] = 2  # another episode acted recently: its step may join a batch
+        declined_for_company = batcher.step_now(state, images, proprio)
+        expected["n"] = 1
+        # while the model thread encodes an instruction, a step must not run beside it
+        running = asyncio.ensure_future(batcher.run(policy.new_episode, "open the drawer", 1))
+        await asyncio.sleep(0)
+        declined_for_busy = batcher.step_now(state, images, proprio)
+        await running
+        return out, declined_for_company, declined_for_busy
+
+    out, declined_for_company, declined_for_busy = asyncio.run(_with_batcher(batcher, go))
+    np.testing.assert_allclose(out.action, ref.actions[0], atol=1e-5)
+    assert out.state.step == 1 and out.batch_size == 1 and out.explanation is not None
+    assert out.queue_ms < 5.0 and out.inference_ms > 0
+    assert declined_for_company is None and declined_for_busy is None
+    assert sizes == [1] and batcher.inline_steps == 1
+
+
+def test_step_now_is_off_without_inline_steps_and_needs_a_started_batcher(policy):
+    state = policy.new_episode("open the drawer", 0)
+    images, proprio = inputs(policy, 61)
+    batcher = DynamicBatcher(policy, max_batch=8, max_delay_s=30.0, expected=lambda: 1, inline_lone_steps=False)
+    with pytest.raises(RuntimeError, match="start"):
+        batcher.step_now(state, images, proprio)
+
+    async def go():
+        return batcher.step_now(state, images, proprio)
+
+    assert asyncio.run(_with_batcher(batcher, go)) is None

@@ -6,11 +6,13 @@ first call arrived. The model step runs on one dedicated thread (torch releases 
 kernels), so the event loop keeps accepting calls, and the next batch fills while this one computes.
 Episodes at different steps share a batch; the policy treats each row on its own.
 
-A lone episode's step (a batch of one, nobody else recently active, nothing queued) runs on the event
-loop thread itself when `inline_lone_steps` is on: with no one to batch with, the two thread hand-offs
-cost latency (each wakes a sleeping thread, 0.1-0.3 ms on a VM) and buy nothing. A call that arrives
-meanwhile waits for that one step, as it would wait for the busy model thread; the next batch goes
-back to the model thread.
+A lone episode's step (nobody else recently active, nothing queued, the model thread free) runs
+right away on the event loop thread, inside the caller's own coroutine, when `inline_lone_steps` is on
+(`step_now`). With no one to batch with, the queue, the batching task, the future and the two thread
+hand-offs cost latency (each hand-off wakes a sleeping thread, and each trip through the event loop
+polls gRPC's completion queue: 0.1-0.3 ms apiece on a VM) and buy nothing. A call that arrives
+meanwhile waits for that one step, as it would wait for the busy model thread; batches go to the
+model thread.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ class _Item:
     images: np.ndarray  # (n_cameras, H, W, 3) uint8
     proprio: np.ndarray  # (proprio_dim,) float32
     explain: bool
-    future: asyncio.Future
+    future: asyncio.Future | None  # None for a step run at once (`step_now`)
     enqueued: float  # perf_counter() seconds
 
 
@@ -74,6 +76,7 @@ class DynamicBatcher:
         self._on_batch = on_batch
         self.inline_lone_steps = inline_lone_steps
         self.inline_steps = 0  # model steps run on the event loop thread (lone episodes)
+        self._model_busy = 0  # jobs queued or running on the model thread (batches, `run` calls)
         self._pending: collections.deque[_Item] = collections.deque()
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slotvla-model")
         self._wake: asyncio.Event | None = None
@@ -97,7 +100,33 @@ class DynamicBatcher:
 
     async def run(self, fn: Callable[..., Any], *args) -> Any:
         """Run `fn(*args)` on the model thread, between batches (instruction encoding, warm-up)."""
-        return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
+        return await self._on_model_thread(fn, *args)
+
+    async def _on_model_thread(self, fn: Callable[..., Any], *args) -> Any:
+        self._model_busy += 1
+        try:
+            return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
+        finally:
+            self._model_busy -= 1
+
+    def step_now(self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False) -> StepOutput | None:
+        """A lone episode's step, run here and now on the event loop thread, or None (then `submit`).
+
+        It runs only when nobody could share its batch: inline steps are on, nothing is queued, the
+        model thread is free and no other episode is recently active. It never awaits, so a caller
+        that goes away cannot interrupt it between the step and the caller's bookkeeping.
+        """
+        if self._task is None:
+            raise RuntimeError("DynamicBatcher.start() was not called")
+        if not self.inline_lone_steps or self._pending or self._model_busy or self._expected() > 1:
+            return None
+        item = _Item(state, images, proprio, explain, None, time.perf_counter())
+        started = time.perf_counter()
+        self.inline_steps += 1
+        result, seconds = self._step([item])
+        if self._on_batch is not None:
+            self._on_batch(1, seconds)
+        return self._output(result, 0, item, started, seconds, 1)
 
     async def submit(self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False) -> StepOutput:
         """Queue one episode's step and wait for its share of a batched `policy.step`."""
@@ -142,14 +171,13 @@ class DynamicBatcher:
         return result, time.perf_counter() - t0
 
     async def _run(self, batch: list[_Item], inline: bool = False) -> None:
-        loop = asyncio.get_running_loop()
         started = time.perf_counter()
         try:
             if inline:
                 self.inline_steps += 1
                 result, seconds = self._step(batch)
             else:
-                result, seconds = await loop.run_in_executor(self._executor, self._step, batch)
+                result, seconds = await self._on_model_thread(self._step, batch)
         except Exception as exc:
             if len(batch) == 1:
                 if not batch[0].future.done():
@@ -162,19 +190,21 @@ class DynamicBatcher:
         if self._on_batch is not None:
             self._on_batch(len(batch), seconds)
         for i, it in enumerate(batch):
-            if it.future.done():
-                continue
-            explanation = None
-            if it.explain and result.explanations is not None:
-                explanation = result.explanations[i]
-            it.future.set_result(
-                StepOutput(
-                    action=result.actions[i],
-                    state=result.states[i],
-                    explanation=explanation,
-                    language_tokens=int(result.language_tokens[i]),
-                    queue_ms=(started - it.enqueued) * 1e3,
-                    inference_ms=seconds * 1e3,
-                    batch_size=len(batch),
-                )
-            )
+            if not it.future.done():
+                it.future.set_result(self._output(result, i, it, started, seconds, len(batch)))
+
+    @staticmethod
+    def _output(result, i: int, it: _Item, started: float, seconds: float, batch_size: int) -> StepOutput:
+        """Row i of a batched step's result as the StepOutput of the call that sent it."""
+        explanation = None
+        if it.explain and result.explanations is not None:
+            explanation = result.explanations[i]
+        return StepOutput(
+            action=result.actions[i],
+            state=result.states[i],
+            explanation=explanation,
+            language_tokens=int(result.language_tokens[i]),
+            queue_ms=(started - it.enqueued) * 1e3,
+            inference_ms=seconds * 1e3,
+            batch_size=batch_size,
+        )

@@ -242,6 +242,14 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         images, proprio = decode_observation(request.observation, self.obs_spec)
         session.in_flight = step
         session.last_act = self.store.clock()
+        try:
+            out = self.batcher.step_now(session.state, images, proprio, request.want_explanation)
+        except BaseException:
+            self._settle(session)
+            raise
+        if out is not None:
+            # A lone episode's step ran right here, with no await: nothing could interrupt it.
+            return self._commit(session, step, out, arrived)
         # Shielded: if the caller goes away mid-step, the step still lands in the session, so the
         # client's retry of the same step gets this answer instead of a second state advance.
         task = asyncio.ensure_future(self._advance(session, step, images, proprio, request.want_explanation, arrived))
@@ -251,6 +259,20 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
     async def _advance(self, session: Session, step: int, images, proprio, explain: bool, arrived: float):
         try:
             out = await self.batcher.submit(session.state, images, proprio, explain)
+        except BaseException:
+            self._settle(session)
+            raise
+        return self._commit(session, step, out, arrived)
+
+    def _settle(self, session: Session) -> None:
+        """The step is over (answered or failed): no longer in flight, and just active."""
+        session.in_flight = None
+        # an episode just answered will likely send its next step soon: the batcher may wait for it
+        session.last_act = self.store.clock()
+
+    def _commit(self, session: Session, step: int, out: StepOutput, arrived: float) -> pb.ActResponse:
+        """Store a finished step in its session (unless the episode ended meanwhile) -> the answer."""
+        try:
             response = self._response(session.episode_id, step, out)
             if not session.ended:
                 session.state = out.state
@@ -258,9 +280,7 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
                 session.last_response = response
                 session.extra_bytes = response.ByteSize()
         finally:
-            session.in_flight = None
-            # an episode just answered will likely send its next step soon: the batcher may wait for it
-            session.last_act = self.store.clock()
+            self._settle(session)
         m = self.metrics
         m.act_queue.observe(out.queue_ms / 1e3)
         m.act_inference.observe(out.inference_ms / 1e3)
