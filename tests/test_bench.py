@@ -71,3 +71,20 @@ def test_one_episode_bench_measures_the_gap_pairwise(checkpoint, tmp_path):
     assert r["grpc_minus_inprocess_p50_ms_back_to_back"] == pytest.approx(
         r["latency_ms"]["p50"] - r["inprocess_latency_ms_p50"], abs=2e-3
     )
+    # the bench started the server, so each pair was followed by a bare gRPC echo: the transport's floor
+    assert pairs["grpc_floor_overhead_ms"]["p50"] > 0
+    assert pairs["overhead_ms"]["p50"] > 0
+    assert pairs["overhead_over_floor_ms"]["mean"] == pytest.approx(
+        pairs["overhead_ms"]["mean"] - pairs["grpc_floor_overhead_ms"]["mean"], abs=2e-3
+    )
+
+
+def test_the_floor_can_be_left_out(checkpoint, tmp_path):
+    from slotvla.cli import main
+
+    out = tmp_path / "bench1.json"
+    argv = ["bench", "--checkpoint", str(checkpoint), "--episodes", "1", "--steps", "2", "--warmup-steps", "0",
+            "--no-grpc-floor", "--json", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    pairs = json.loads(out.read_text())["interleaved"]
+    assert pairs["steps"] == 2 and "grpc_floor_overhead_ms" not in pairs

@@ -11,6 +11,9 @@
    of two ~12 ms latencies measured minutes apart moves by more than the 2 ms it is meant to show on
    a shared VM (the machine's speed drifts from minute to minute); measured pairwise, the drift and
    the cache state hit both sides of each pair alike. The back-to-back figure is kept beside it.
+   When the bench started the server itself, each pair is followed by a call to a bare `grpc.aio`
+   echo (`grpc_floor`) whose handler is busy as long as the pair's in-process step: what gRPC Python
+   alone costs on this machine, against which the server's own overhead is measured.
 
 With `repeats` > 1, steps 1 and 2 alternate and the best of each is reported (each repeat too), so
 that load from other jobs on a shared machine hits both sides alike.
@@ -58,6 +61,7 @@ class BenchConfig:
     frames: int = 8  # distinct synthetic frames per episode, cycled
     repeats: int = 1  # gRPC and in-process rounds, alternated; the best of each is reported
     torch_threads: int | None = None  # for the server started here and the in-process run alike
+    grpc_floor: bool = True  # with 1 episode and a server started here: also time a bare gRPC echo
 
     def __post_init__(self):
         for name in ("episodes", "steps", "repeats"):
@@ -86,48 +90,34 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # 1 = PR_SET_PDEATHSIG
 
 
-class LocalServer:
-    """`slotvla serve` in a child process on free ports; stopped with SIGTERM (a graceful drain)."""
+class ChildServer:
+    """A server module run as `python -m MODULE ARGS --ready-file F` in a child process; stopped with
+    SIGTERM. The module writes F (JSON with at least `port` and `pid`) once it is serving."""
 
-    def __init__(self, checkpoint: str, extra_args: list[str]) -> None:
+    def __init__(self, module: str, args: list[str]) -> None:
         self._dir = tempfile.TemporaryDirectory(prefix="slotvla-bench-")
         self.ready_file = Path(self._dir.name) / "ready.json"
         self.log_path = Path(self._dir.name) / "server.log"
-        cmd = [
-            sys.executable,
-            "-m",
-            "slotvla.cli",
-            "serve",
-            "--checkpoint",
-            checkpoint,
-            "--host",
-            "127.0.0.1",
-            "--port",
-            "0",
-            "--metrics-port",
-            "0",
-            "--ready-file",
-            str(self.ready_file),
-            *extra_args,
-        ]
+        cmd = [sys.executable, "-m", module, *args, "--ready-file", str(self.ready_file)]
         self._log = open(self.log_path, "w")  # noqa: SIM115  (closed in stop())
         preexec = _die_with_parent if sys.platform.startswith("linux") else None
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=preexec)
-        self.port = self.metrics_port = self.pid = None
+        self.info: dict = {}
+        self.port = self.pid = None
 
-    def wait_ready(self, timeout_s: float = 180.0) -> LocalServer:
-        """Block until the server wrote its ready file (it is SERVING then)."""
+    def wait_ready(self, timeout_s: float = 180.0):
+        """Block until the server wrote its ready file (it is serving then)."""
         deadline = time.monotonic() + timeout_s
         while not self.ready_file.exists():
             if self.proc.poll() is not None:
                 raise RuntimeError(
-                    f"slotvla serve exited with {self.proc.returncode}:\n{self.log_path.read_text()[-3000:]}"
+                    f"{self.proc.args[2]} exited with {self.proc.returncode}:\n{self.log_path.read_text()[-3000:]}"
                 )
             if time.monotonic() > deadline:
-                raise TimeoutError(f"slotvla serve not ready after {timeout_s} s; log: {self.log_path}")
+                raise TimeoutError(f"{self.proc.args[2]} not ready after {timeout_s} s; log: {self.log_path}")
             time.sleep(0.1)
-        info = json.loads(self.ready_file.read_text())
-        self.port, self.metrics_port, self.pid = info["port"], info["metrics_port"], info["pid"]
+        self.info = json.loads(self.ready_file.read_text())
+        self.port, self.pid = self.info["port"], self.info["pid"]
         return self
 
     @property
@@ -145,6 +135,20 @@ class LocalServer:
                 self.proc.wait()
         self._log.close()
         self._dir.cleanup()
+
+
+class LocalServer(ChildServer):
+    """`slotvla serve` on free local ports; SIGTERM makes it drain gracefully."""
+
+    def __init__(self, checkpoint: str, extra_args: list[str]) -> None:
+        args = ["serve", "--checkpoint", checkpoint, "--host", "127.0.0.1", "--port", "0", "--metrics-port", "0"]
+        super().__init__("slotvla.cli", [*args, *extra_args])
+        self.metrics_port = None
+
+    def wait_ready(self, timeout_s: float = 180.0) -> LocalServer:
+        super().wait_ready(timeout_s)
+        self.metrics_port = self.info["metrics_port"]
+        return self
 
 
 def _synthetic(info, episodes: int, frames: int, seed: int = 0):
@@ -243,13 +247,29 @@ def _inprocess(policy, obs, batches: list[int], single_steps: int):
     return throughput, lat
 
 
-def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding: str) -> list[tuple[float, float]]:
-    """One episode over gRPC and one in-process, stepped in turn on the same frames -> (gRPC round
-    trip ms, in-process step ms) per step. Neither side runs while the other does."""
+def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding: str, floor_target=None):
+    """One episode over gRPC and one in-process, stepped in turn on the same frames; with
+    `floor_target` (a running grpc_floor server), each pair is followed by a floor call whose handler
+    is busy as long as that pair's in-process step took. Nothing overlaps.
+    -> per step (ActResult of the gRPC call, in-process step ms, floor round trip ms or None)."""
+    import grpc
+    from slotvla_client._proto import policy_pb2 as pb
+    from slotvla_client.images import encode_observation
+
+    from .grpc_floor import METHOD, request_bytes
+
     imgs, prop = obs[0]
     cams = list(policy.spec.cameras)
     state = policy.new_episode(INSTRUCTION, 0)
-    pairs = []
+    floor_call, payloads = None, {}
+    if floor_target is not None:
+        channel = grpc.insecure_channel(floor_target, options=[("grpc.max_send_message_length", 64 * 2**20)])
+        floor_call = channel.unary_unary(METHOD)
+        for k in range(len(imgs)):  # the same bytes the policy server gets
+            observation = encode_observation(imgs[k], prop[k], encoding)
+            payloads[k] = pb.ActRequest(episode_id="0" * 32, step=k, observation=observation).SerializeToString()
+        floor_call(request_bytes(0.0, payloads[0]), timeout=60)  # connect before timing
+    triples = []
     with client.start_episode(INSTRUCTION, seed=0) as ep:
         for k in range(steps):
             frame = imgs[k % len(imgs)]
@@ -258,8 +278,38 @@ def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding:
             proprio = prop[k % len(prop)][None]
             t0 = time.perf_counter()
             state = policy.step([state], images, proprio).states[0]
-            pairs.append((r.round_trip_ms, (time.perf_counter() - t0) * 1e3))
-    return pairs
+            inprocess_ms = (time.perf_counter() - t0) * 1e3
+            floor_ms = None
+            if floor_call is not None:
+                data = request_bytes(inprocess_ms, payloads[k % len(imgs)])
+                t0 = time.perf_counter()
+                floor_call(data, timeout=60)
+                floor_ms = (time.perf_counter() - t0) * 1e3
+            triples.append((r, inprocess_ms, floor_ms))
+    if floor_call is not None:
+        channel.close()
+    return triples
+
+
+def _interleaved_summary(triples) -> dict:
+    """The pairwise gap and what it is made of (see `_interleaved_single`)."""
+    rtt = [r.round_trip_ms for r, _, _ in triples]
+    inproc = [i for _, i, _ in triples]
+    overhead = [r.round_trip_ms - r.queue_ms - r.inference_ms for r, _, _ in triples]
+    out = {
+        "steps": len(triples),
+        "latency_ms_p50": round(float(np.percentile(rtt, 50)), 3),
+        "inprocess_latency_ms_p50": round(float(np.percentile(inproc, 50)), 3),
+        "gap_ms": percentiles([g - i for g, i in zip(rtt, inproc, strict=True)]),
+        # the gap = the call's overhead + how much slower the server's step was than the paired one
+        "overhead_ms": percentiles(overhead),
+        "server_step_minus_inprocess_ms": percentiles([r.inference_ms - i for (r, i, _) in triples]),
+    }
+    if triples and triples[0][2] is not None:
+        floor = [f - i for _, i, f in triples]  # the floor call's round trip minus its busy time
+        out["grpc_floor_overhead_ms"] = percentiles(floor)
+        out["overhead_over_floor_ms"] = percentiles([o - f for o, f in zip(overhead, floor, strict=True)])
+    return out
 
 
 def _state_bytes(metrics_port: int | None) -> float | None:
@@ -418,15 +468,19 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
                 ],
             )
         if policy is not None and cfg.episodes == 1:
-            log(f"interleaved: 1 episode x {cfg.steps} steps, one gRPC call then one in-process step")
-            pairs = _interleaved_single(client, policy, obs, cfg.steps, cfg.encoding)
-            gaps = [g - i for g, i in pairs]
-            result["interleaved"] = {
-                "steps": len(pairs),
-                "latency_ms_p50": round(float(np.percentile([g for g, _ in pairs], 50)), 3),
-                "inprocess_latency_ms_p50": round(float(np.percentile([i for _, i in pairs], 50)), 3),
-                "gap_ms": percentiles(gaps),
-            }
+            floor = None
+            if cfg.grpc_floor and server is not None:  # a floor on loopback only matches a local server
+                floor = ChildServer("slotvla_server.grpc_floor", []).wait_ready()
+            try:
+                what = "one gRPC call, one in-process step" + (", one gRPC floor call" if floor else "")
+                log(f"interleaved: 1 episode x {cfg.steps} steps, {what}")
+                triples = _interleaved_single(
+                    client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None
+                )
+            finally:
+                if floor is not None:
+                    floor.stop()
+            result["interleaved"] = _interleaved_summary(triples)
             result["grpc_minus_inprocess_p50_ms"] = result["interleaved"]["gap_ms"]["p50"]
         if cfg.idle_episodes:
             if pid is None:

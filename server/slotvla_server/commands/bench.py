@@ -31,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=int, default=1, help="alternate gRPC and in-process rounds; keep the best")
     p.add_argument("--torch-threads", type=int, default=None, help="torch threads, server and in-process alike")
     p.add_argument("--no-inprocess", action="store_true", help="skip the in-process comparison")
+    p.add_argument(
+        "--no-grpc-floor", action="store_true", help="with --episodes 1: skip timing a bare gRPC echo beside the server"
+    )
     p.add_argument("--json", nargs="?", const="-", default=None, metavar="FILE", help="write one JSON object")
 
 
@@ -53,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         inprocess=not args.no_inprocess,
         repeats=args.repeats,
         torch_threads=args.torch_threads,
+        grpc_floor=not args.no_grpc_floor,
     )
     result = run_bench(cfg, log=lambda msg: print(msg, file=sys.stderr, flush=True))
     text = json.dumps(result, indent=None if args.json == "-" else 2)
