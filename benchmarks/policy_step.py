@@ -1,9 +1,15 @@
 """In-process step latency (batch 1) and throughput (batch 32) of a SlotVLA policy on this machine.
 
     python benchmarks/policy_step.py [--variant orc] [--checkpoint DIR] [--steps 30] [--json]
+                                     [--pauses-ms 0,2,20 [--rounds 2]]
 
 Runs real policy steps (encoder, slot attention with carried slots, filter, relations, greedy decoding
 of 7 action tokens) on random upright frames; reports medians over --steps timed steps after warm-up.
+
+`--pauses-ms` also times batch-1 steps that each follow a sleep of P ms, as a server's step follows the
+wait for its client's next call: on a VM a step after a pause runs slower than back to back (cold
+caches and branch predictors, a vCPU woken from halt), which is part of what a served step costs over
+an in-process loop. The pauses alternate within each of `--rounds` rounds, so drift hits all alike.
 """
 
 from __future__ import annotations
@@ -21,8 +27,9 @@ from slotvla.model.slotvla import SlotVLA
 from slotvla.policy import SlotVLAPolicy
 
 
-def time_batch(policy: SlotVLAPolicy, batch: int, steps: int) -> list[float]:
-    """Seconds per step for `steps` steps of `batch` episodes that carry their slots."""
+def time_batch(policy: SlotVLAPolicy, batch: int, steps: int, pause_s: float = 0.0) -> list[float]:
+    """Seconds per step for `steps` steps of `batch` episodes that carry their slots, each step after a
+    sleep of `pause_s` (untimed)."""
     rng = np.random.default_rng(0)
     size, cams = policy.cfg.image_size, len(policy.cfg.cameras)
     images = rng.integers(0, 256, (batch, cams, size, size, 3), dtype=np.uint8)
@@ -32,6 +39,8 @@ def time_batch(policy: SlotVLAPolicy, batch: int, steps: int) -> list[float]:
         states = policy.step(states, images, proprio).states
     times = []
     for _ in range(steps):
+        if pause_s:
+            time.sleep(pause_s)
         t0 = time.perf_counter()
         states = policy.step(states, images, proprio).states
         times.append(time.perf_counter() - t0)
@@ -44,7 +53,17 @@ def main() -> None:
     p.add_argument("--checkpoint", help="benchmark this checkpoint instead of a fresh tiny model")
     p.add_argument("--steps", type=int, default=30)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--pauses-ms", default=None, help="comma-separated pauses before each batch-1 step, e.g. 0,2,20")
+    p.add_argument("--rounds", type=int, default=2, help="rounds over --pauses-ms (default 2)")
     args = p.parse_args()
+    pauses = []
+    if args.pauses_ms:
+        try:
+            pauses = [float(x) for x in args.pauses_ms.split(",")]
+        except ValueError:
+            p.error(f"--pauses-ms is {args.pauses_ms!r}, expected comma-separated milliseconds such as 0,2,20")
+        if any(not x >= 0 for x in pauses):
+            p.error(f"--pauses-ms is {args.pauses_ms!r}, expected pauses >= 0")
     torch.manual_seed(0)
     if args.checkpoint:
         policy = SlotVLAPolicy.from_checkpoint(args.checkpoint)
@@ -61,6 +80,14 @@ def main() -> None:
         "batch32_throughput_steps_per_s": round(32 / statistics.median(b32), 1),
         "batch1_throughput_steps_per_s": round(1 / statistics.median(b1), 1),
     }
+    if pauses:
+        per_pause: dict[float, list[float]] = {x: [] for x in pauses}
+        for _ in range(max(1, args.rounds)):
+            for x in pauses:
+                per_pause[x] += time_batch(policy, 1, args.steps, x / 1e3)
+        report["batch1_latency_ms_p50_after_pause_ms"] = {
+            f"{x:g}": round(1e3 * statistics.median(t), 2) for x, t in per_pause.items()
+        }
     if args.json:
         print(json.dumps(report))
     else:
