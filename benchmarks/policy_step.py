@@ -9,13 +9,15 @@ of 7 action tokens) on random upright frames; reports medians over --steps timed
 `--pauses-ms` also times batch-1 steps that each follow a sleep of P ms, as a server's step follows the
 wait for its client's next call: on a VM a step after a pause runs slower than back to back (cold
 caches and branch predictors, a vCPU woken from halt), which is part of what a served step costs over
-an in-process loop. The pauses alternate within each of `--rounds` rounds, so drift hits all alike.
+an in-process loop. Each round runs every pause's steps in turn (all of one pause, then the next), and
+`--rounds` repeats that, so the machine's drift hits every pause alike.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import time
 
@@ -62,8 +64,10 @@ def main() -> None:
             pauses = [float(x) for x in args.pauses_ms.split(",")]
         except ValueError:
             p.error(f"--pauses-ms is {args.pauses_ms!r}, expected comma-separated milliseconds such as 0,2,20")
-        if any(not x >= 0 for x in pauses):
-            p.error(f"--pauses-ms is {args.pauses_ms!r}, expected pauses >= 0")
+        if any(not (x >= 0 and math.isfinite(x)) for x in pauses):
+            p.error(f"--pauses-ms is {args.pauses_ms!r}, expected finite pauses >= 0")
+    if args.rounds < 1:
+        p.error(f"--rounds is {args.rounds}, expected >= 1")
     torch.manual_seed(0)
     if args.checkpoint:
         policy = SlotVLAPolicy.from_checkpoint(args.checkpoint)
@@ -82,7 +86,7 @@ def main() -> None:
     }
     if pauses:
         per_pause: dict[float, list[float]] = {x: [] for x in pauses}
-        for _ in range(max(1, args.rounds)):
+        for _ in range(args.rounds):
             for x in pauses:
                 per_pause[x] += time_batch(policy, 1, args.steps, x / 1e3)
         report["batch1_latency_ms_p50_after_pause_ms"] = {

@@ -36,7 +36,9 @@ def test_a_negative_or_nan_busy_time_is_refused():
 
 def test_a_server_that_dies_before_it_is_ready_is_reported_with_its_log():
     server = ChildServer("slotvla_server.grpc_floor", ["--port", "not-a-port"])
-    with pytest.raises(RuntimeError, match=r"slotvla_server\.grpc_floor exited with 2") as err:
-        server.wait_ready(60)
+    try:
+        with pytest.raises(RuntimeError, match=r"slotvla_server\.grpc_floor exited with 2") as err:
+            server.wait_ready(60)
+    finally:
+        server.stop()
     assert "invalid int value: 'not-a-port'" in str(err.value)
-    server.stop()

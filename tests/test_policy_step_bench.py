@@ -24,7 +24,10 @@ def test_pauses_are_timed_one_entry_each():
 
 
 def test_bad_pauses_are_refused_with_what_was_expected():
-    out = run("--pauses-ms", "0,-2")
-    assert out.returncode == 2 and "expected pauses >= 0" in out.stderr
+    for bad in ("0,-2", "inf"):
+        out = run("--pauses-ms", bad)
+        assert out.returncode == 2 and "expected finite pauses >= 0" in out.stderr
+    out = run("--rounds", "0")
+    assert out.returncode == 2 and "--rounds is 0, expected >= 1" in out.stderr
     out = run("--pauses-ms", "soon")
     assert out.returncode == 2 and "expected comma-separated milliseconds" in out.stderr

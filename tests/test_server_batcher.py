@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 
 import numpy as np
 import pytest
@@ -167,19 +168,60 @@ def test_step_now_runs_a_lone_episode_at_once_and_declines_when_it_could_batch(p
         expected["n"] = 2  # another episode acted recently: its step may join a batch
         declined_for_company = batcher.step_now(state, images, proprio)
         expected["n"] = 1
-        # while the model thread encodes an instruction, a step must not run beside it
-        running = asyncio.ensure_future(batcher.run(policy.new_episode, "open the drawer", 1))
-        await asyncio.sleep(0)
-        declined_for_busy = batcher.step_now(state, images, proprio)
-        await running
-        return out, declined_for_company, declined_for_busy
+        return out, declined_for_company
 
-    out, declined_for_company, declined_for_busy = asyncio.run(_with_batcher(batcher, go))
+    out, declined_for_company = asyncio.run(_with_batcher(batcher, go))
     np.testing.assert_allclose(out.action, ref.actions[0], atol=1e-5)
     assert out.state.step == 1 and out.batch_size == 1 and out.explanation is not None
     assert out.queue_ms < 5.0 and out.inference_ms > 0
-    assert declined_for_company is None and declined_for_busy is None
+    assert declined_for_company is None
     assert sizes == [1] and batcher.inline_steps == 1
+
+
+def test_no_step_runs_on_the_loop_thread_while_the_model_thread_is_busy(policy):
+    """Not through step_now, not through the batching loop, and not after the busy job's caller left."""
+    state = policy.new_episode("open the drawer", 0)
+    images, proprio = inputs(policy, 62)
+    batcher = DynamicBatcher(policy, max_batch=8, max_delay_s=30.0, expected=lambda: 1)
+
+    async def until_free():
+        for _ in range(500):
+            if batcher.step_now(state, images, proprio) is not None:
+                return True
+            await asyncio.sleep(0.01)
+        return False
+
+    async def go():
+        gate = threading.Event()
+        running = asyncio.ensure_future(batcher.run(gate.wait, 30))  # the model thread is busy until set
+        await asyncio.sleep(0)
+        declined = batcher.step_now(state, images, proprio)
+        queued = asyncio.ensure_future(batcher.submit(state, images, proprio))
+        await asyncio.sleep(0.05)  # the batching loop has taken the call by now
+        inline_while_busy = batcher.inline_steps
+        gate.set()
+        queued_out, _ = await queued, await running
+
+        gate.clear()
+        started = threading.Event()
+
+        def job():
+            started.set()
+            gate.wait(30)
+
+        left = asyncio.ensure_future(batcher.run(job))
+        while not started.is_set():
+            await asyncio.sleep(0.001)
+        left.cancel()  # its caller went away; the thread still runs the job
+        await asyncio.sleep(0.05)
+        declined_after_cancel = batcher.step_now(state, images, proprio)
+        gate.set()
+        return declined, inline_while_busy, queued_out, declined_after_cancel, await until_free()
+
+    declined, inline_while_busy, queued_out, declined_after_cancel, freed = asyncio.run(_with_batcher(batcher, go))
+    assert declined is None and inline_while_busy == 0
+    assert queued_out.batch_size == 1 and batcher.inline_steps == 1  # only the step after the gate opened
+    assert declined_after_cancel is None and freed
 
 
 def test_step_now_is_off_without_inline_steps_and_needs_a_started_batcher(policy):

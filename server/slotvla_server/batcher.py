@@ -11,8 +11,9 @@ right away on the event loop thread, inside the caller's own coroutine, when `in
 (`step_now`). With no one to batch with, the queue, the batching task, the future and the two thread
 hand-offs cost latency (each hand-off wakes a sleeping thread, and each trip through the event loop
 polls gRPC's completion queue: 0.1-0.3 ms apiece on a VM) and buy nothing. A call that arrives
-meanwhile waits for that one step, as it would wait for the busy model thread; batches go to the
-model thread.
+meanwhile waits for that one step, as it would wait for the busy model thread. Nothing steps on the
+loop thread while the model thread is busy (a batch, or an instruction being encoded), so the two never
+run the model at once.
 """
 
 from __future__ import annotations
@@ -103,11 +104,20 @@ class DynamicBatcher:
         return await self._on_model_thread(fn, *args)
 
     async def _on_model_thread(self, fn: Callable[..., Any], *args) -> Any:
+        loop = asyncio.get_running_loop()
         self._model_busy += 1
-        try:
-            return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
-        finally:
-            self._model_busy -= 1
+        job = self._executor.submit(fn, *args)
+        # Counted free only once the job has really finished: a cancelled caller (a StartEpisode whose
+        # client gave up) does not stop the thread, and no inline step may run beside it meanwhile.
+        job.add_done_callback(lambda _: self._release(loop))
+        return await asyncio.wrap_future(job)
+
+    def _release(self, loop: asyncio.AbstractEventLoop) -> None:
+        with contextlib.suppress(RuntimeError):  # the loop closed before the job ended: nothing to count
+            loop.call_soon_threadsafe(self._model_done)
+
+    def _model_done(self) -> None:
+        self._model_busy -= 1
 
     def step_now(self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False) -> StepOutput | None:
         """A lone episode's step, run here and now on the event loop thread, or None (then `submit`).
@@ -159,8 +169,15 @@ class DynamicBatcher:
                 await self._run(batch, inline=self._lone(batch))
 
     def _lone(self, batch: list[_Item]) -> bool:
-        """True when this batch of one may step on the loop thread: nobody else is queued or expected."""
-        return self.inline_lone_steps and len(batch) == 1 and not self._pending and self._expected() <= 1
+        """True when this batch of one may step on the loop thread: nobody else is queued or expected,
+        and the model thread is free (a step must never run beside it)."""
+        return (
+            self.inline_lone_steps
+            and len(batch) == 1
+            and not self._pending
+            and not self._model_busy
+            and self._expected() <= 1
+        )
 
     def _step(self, batch: list[_Item]):
         """Stack the batch and run one policy step -> (StepResult, seconds); on the model or loop thread."""

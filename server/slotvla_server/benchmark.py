@@ -253,18 +253,27 @@ def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding:
     is busy as long as that pair's in-process step took. Nothing overlaps.
     -> per step (ActResult of the gRPC call, in-process step ms, floor round trip ms or None)."""
     import grpc
+
+    from .grpc_floor import METHOD
+
+    if floor_target is None:
+        return _interleave(client, policy, obs, steps, encoding, None)
+    with grpc.insecure_channel(floor_target, options=[("grpc.max_send_message_length", 64 * 2**20)]) as channel:
+        return _interleave(client, policy, obs, steps, encoding, channel.unary_unary(METHOD))
+
+
+def _interleave(client, policy, obs, steps: int, encoding: str, floor_call):
+    """The loop of `_interleaved_single`; `floor_call` is the floor's method on an open channel, or None."""
     from slotvla_client._proto import policy_pb2 as pb
     from slotvla_client.images import encode_observation
 
-    from .grpc_floor import METHOD, request_bytes
+    from .grpc_floor import request_bytes
 
     imgs, prop = obs[0]
     cams = list(policy.spec.cameras)
     state = policy.new_episode(INSTRUCTION, 0)
-    floor_call, payloads = None, {}
-    if floor_target is not None:
-        channel = grpc.insecure_channel(floor_target, options=[("grpc.max_send_message_length", 64 * 2**20)])
-        floor_call = channel.unary_unary(METHOD)
+    payloads = {}
+    if floor_call is not None:
         for k in range(len(imgs)):  # the same bytes the policy server gets
             observation = encode_observation(imgs[k], prop[k], encoding)
             payloads[k] = pb.ActRequest(episode_id="0" * 32, step=k, observation=observation).SerializeToString()
@@ -286,8 +295,6 @@ def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding:
                 floor_call(data, timeout=60)
                 floor_ms = (time.perf_counter() - t0) * 1e3
             triples.append((r, inprocess_ms, floor_ms))
-    if floor_call is not None:
-        channel.close()
     return triples
 
 
@@ -352,6 +359,17 @@ def _idle_memory(client: PolicyClient, info, pid: int, n: int, metrics_port: int
     }
 
 
+def _start_floor(log) -> ChildServer | None:
+    """The bare gRPC echo, serving; None (with a warning) if it would not start: the bench goes on."""
+    floor = ChildServer("slotvla_server.grpc_floor", [])
+    try:
+        return floor.wait_ready(60.0)
+    except (RuntimeError, TimeoutError) as exc:
+        floor.stop()
+        log(f"warning: the gRPC floor server did not start, the bench goes on without it: {exc}")
+        return None
+
+
 def run_bench(cfg: BenchConfig, log=print) -> dict:
     """Run the whole benchmark -> the JSON object `slotvla bench --json` prints."""
     import psutil
@@ -373,6 +391,11 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
         log(f"starting slotvla serve on {cfg.checkpoint} ...")
         server = LocalServer(cfg.checkpoint, extra).wait_ready()
         target, pid = server.target, server.pid
+    # Started now, while this process has no gRPC or torch threads yet (it forks), and only beside a
+    # server started here: a floor on loopback says nothing about a remote target.
+    floor = None
+    if server is not None and cfg.episodes == 1 and cfg.inprocess and cfg.grpc_floor:
+        floor = _start_floor(log)
     try:
         client = PolicyClient(target, token=cfg.token, tls=cfg.tls_ca, timeout_s=120.0)
         client.wait_until_ready(60.0)
@@ -468,18 +491,9 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
                 ],
             )
         if policy is not None and cfg.episodes == 1:
-            floor = None
-            if cfg.grpc_floor and server is not None:  # a floor on loopback only matches a local server
-                floor = ChildServer("slotvla_server.grpc_floor", []).wait_ready()
-            try:
-                what = "one gRPC call, one in-process step" + (", one gRPC floor call" if floor else "")
-                log(f"interleaved: 1 episode x {cfg.steps} steps, {what}")
-                triples = _interleaved_single(
-                    client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None
-                )
-            finally:
-                if floor is not None:
-                    floor.stop()
+            what = "one gRPC call, one in-process step" + (", one gRPC floor call" if floor else "")
+            log(f"interleaved: 1 episode x {cfg.steps} steps, {what}")
+            triples = _interleaved_single(client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None)
             result["interleaved"] = _interleaved_summary(triples)
             result["grpc_minus_inprocess_p50_ms"] = result["interleaved"]["gap_ms"]["p50"]
         if cfg.idle_episodes:
@@ -493,5 +507,7 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
         client.close()
         return result
     finally:
+        if floor is not None:
+            floor.stop()
         if server is not None:
             server.stop()

@@ -1,10 +1,13 @@
 """The floor gRPC Python puts under any server here: a bare `grpc.aio` echo with a busy handler.
 
 `slotvla bench --episodes 1` calls it beside the policy server, with the same request bytes, and has
-its handler hold the CPU (and the GIL) exactly as long as the model step it pairs with took. What such
-a call costs beyond that busy time is the transport alone: the client's and server's gRPC stacks,
-loopback TCP, and the wake-ups of sleeping threads. The policy server cannot be cheaper than this, so
-`overhead_ms - floor` is what SlotVLA Serve's own code adds (decoding, sessions, batching, metrics).
+its handler keep the CPU busy exactly as long as the in-process model step it pairs with took. What such a call
+costs beyond that busy time is the transport alone: the client's and server's gRPC stacks, loopback
+TCP, and the wake-ups of sleeping threads. A gRPC Python server
+cannot be cheaper than this, so
+`overhead - floor` is what the policy call adds on top: SlotVLA Serve's code (decoding, sessions,
+batching decisions, the answer, metrics), the client's (`Episode.act`, `ActResult`), and protobuf
+encoding and decoding on both sides, which the floor's raw bytes skip.
 
 Wire: one unary method `/slotvla.v1.GrpcFloor/Busy`, raw bytes both ways. A request is 8 bytes of
 little-endian float64 (milliseconds to stay busy) followed by any payload, which is ignored; the answer
