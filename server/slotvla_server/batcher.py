@@ -128,15 +128,15 @@ class DynamicBatcher:
         """
         if self._task is None:
             raise RuntimeError("DynamicBatcher.start() was not called")
-        if not self.inline_lone_steps or self._pending or self._model_busy or self._expected() > 1:
+        if not self._may_step_inline():
             return None
-        item = _Item(state, images, proprio, explain, None, time.perf_counter())
-        started = time.perf_counter()
+        now = time.perf_counter()
+        item = _Item(state, images, proprio, explain, None, now)
         self.inline_steps += 1
         result, seconds = self._step([item])
         if self._on_batch is not None:
             self._on_batch(1, seconds)
-        return self._output(result, 0, item, started, seconds, 1)
+        return self._output(result, 0, item, now, seconds, 1)
 
     async def submit(self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False) -> StepOutput:
         """Queue one episode's step and wait for its share of a batched `policy.step`."""
@@ -168,16 +168,14 @@ class DynamicBatcher:
             if batch:
                 await self._run(batch, inline=self._lone(batch))
 
+    def _may_step_inline(self) -> bool:
+        """A lone step may run on the loop thread now: inline steps are on, nobody else is queued or
+        expected, and the model thread is free (a step must never run beside it)."""
+        return self.inline_lone_steps and not self._pending and not self._model_busy and self._expected() <= 1
+
     def _lone(self, batch: list[_Item]) -> bool:
-        """True when this batch of one may step on the loop thread: nobody else is queued or expected,
-        and the model thread is free (a step must never run beside it)."""
-        return (
-            self.inline_lone_steps
-            and len(batch) == 1
-            and not self._pending
-            and not self._model_busy
-            and self._expected() <= 1
-        )
+        """True when this batch (just taken off the queue) is one call that may step on the loop thread."""
+        return len(batch) == 1 and self._may_step_inline()
 
     def _step(self, batch: list[_Item]):
         """Stack the batch and run one policy step -> (StepResult, seconds); on the model or loop thread."""
