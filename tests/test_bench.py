@@ -4,9 +4,11 @@ checkpoint in-process, and writes one JSON object with the keys the issue names 
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 from slotvla_server.benchmark import BenchConfig, _batches_used, percentiles
+from slotvla_server.cpu_affinity import available_cpus
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +42,8 @@ def test_bench_writes_the_documented_json(checkpoint, tmp_path):
     assert r["visual_tokens_per_step"] == 28 and r["gflops_per_step"] > 0 and r["variant"] == "orc"
     assert r["idle_memory"]["idle_episodes"] == 5 and r["idle_memory"]["rss_after_mb"] > 0
     assert r["idle_memory"]["state_bytes_per_episode"] > 0
+    # nothing pinned: both processes may use every core this one may
+    assert r["server_cpus"] == r["client_cpus"] == list(available_cpus())
 
 
 def test_batches_used_recovers_model_steps_from_per_call_sizes():
@@ -52,16 +56,30 @@ def test_percentiles_and_config_checks():
     assert p["p50"] == 3.0 and p["p99"] > p["p90"] > p["p50"] and p["mean"] == 22.0
     with pytest.raises(ValueError, match="episodes is 0"):
         BenchConfig(checkpoint="x", episodes=0)
+    with pytest.raises(ValueError, match="with a target, pin that server yourself"):
+        BenchConfig(checkpoint="x", target="localhost:50051", server_cpus=(0,))
+
+
+def test_bench_refuses_cores_it_cannot_use_before_starting_anything(checkpoint, capsys):
+    from slotvla.cli import main
+
+    missing = str(max(available_cpus()) + 1)
+    assert main(["bench", "--checkpoint", str(checkpoint), "--client-cpus", missing]) == 2
+    assert f"CPUs [{missing}] are not available here" in capsys.readouterr().err
 
 
 def test_one_episode_bench_measures_the_gap_pairwise(checkpoint, tmp_path):
     from slotvla.cli import main
 
     out = tmp_path / "bench1.json"
+    core = str(available_cpus()[-1])
     argv = ["bench", "--checkpoint", str(checkpoint), "--episodes", "1", "--steps", "6", "--warmup-steps", "1",
-            "--json", str(out)]  # fmt: skip
+            "--server-cpus", core, "--client-cpus", core, "--json", str(out)]  # fmt: skip
     assert main(argv) == 0
     r = json.loads(out.read_text())
+    # client and server shared one core (read back from the processes), and this process got its cores back
+    assert r["server_cpus"] == r["client_cpus"] == [int(core)]
+    assert os.sched_getaffinity(0) == set(available_cpus())
     pairs = r["interleaved"]
     assert pairs["steps"] == 6
     assert pairs["latency_ms_p50"] > 0 and pairs["inprocess_latency_ms_p50"] > 0

@@ -38,6 +38,8 @@ from pathlib import Path
 import numpy as np
 from slotvla_client import PolicyClient
 
+from slotvla_server.cpu_affinity import check_available, pin_calling_thread, pinned
+
 INSTRUCTION = "put the black bowl on the plate"
 
 
@@ -62,8 +64,15 @@ class BenchConfig:
     repeats: int = 1  # gRPC and in-process rounds, alternated; the best of each is reported
     torch_threads: int | None = None  # for the server started here and the in-process run alike
     grpc_floor: bool = True  # with 1 episode and a server started here: also time a bare gRPC echo
+    server_cpus: tuple[int, ...] | None = None  # cores for the server started here (and the floor); None: all
+    client_cpus: tuple[int, ...] | None = None  # cores for this process: clients and the in-process run
 
     def __post_init__(self):
+        if self.server_cpus is not None and self.target is not None:
+            raise ValueError("server_cpus pins the server the bench starts; with a target, pin that server yourself")
+        for cpus in (self.server_cpus, self.client_cpus):
+            if cpus is not None:
+                check_available(cpus)
         for name in ("episodes", "steps", "repeats"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} is {getattr(self, name)}, expected >= 1")
@@ -94,14 +103,23 @@ class ChildServer:
     """A server module run as `python -m MODULE ARGS --ready-file F` in a child process; stopped with
     SIGTERM. The module writes F (JSON with at least `port` and `pid`) once it is serving."""
 
-    def __init__(self, module: str, args: list[str]) -> None:
+    def __init__(self, module: str, args: list[str], cpus: tuple[int, ...] | None = None) -> None:
+        """`cpus`: the cores the child runs on (None: those of this process)."""
         self._dir = tempfile.TemporaryDirectory(prefix="slotvla-bench-")
         self.ready_file = Path(self._dir.name) / "ready.json"
         self.log_path = Path(self._dir.name) / "server.log"
         cmd = [sys.executable, "-m", module, *args, "--ready-file", str(self.ready_file)]
         self._log = open(self.log_path, "w")  # noqa: SIM115  (closed in stop())
-        preexec = _die_with_parent if sys.platform.startswith("linux") else None
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=preexec)
+
+        def preexec() -> None:  # in the child, between fork and exec
+            _die_with_parent()
+            if cpus is not None:
+                pin_calling_thread(cpus)
+
+        linux = sys.platform.startswith("linux")
+        self.proc = subprocess.Popen(
+            cmd, stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=preexec if linux else None
+        )
         self.info: dict = {}
         self.port = self.pid = None
 
@@ -140,9 +158,9 @@ class ChildServer:
 class LocalServer(ChildServer):
     """`slotvla serve` on free local ports; SIGTERM makes it drain gracefully."""
 
-    def __init__(self, checkpoint: str, extra_args: list[str]) -> None:
+    def __init__(self, checkpoint: str, extra_args: list[str], cpus: tuple[int, ...] | None = None) -> None:
         args = ["serve", "--checkpoint", checkpoint, "--host", "127.0.0.1", "--port", "0", "--metrics-port", "0"]
-        super().__init__("slotvla.cli", [*args, *extra_args])
+        super().__init__("slotvla.cli", [*args, *extra_args], cpus)
         self.metrics_port = None
 
     def wait_ready(self, timeout_s: float = 180.0) -> LocalServer:
@@ -359,9 +377,21 @@ def _idle_memory(client: PolicyClient, info, pid: int, n: int, metrics_port: int
     }
 
 
-def _start_floor(log) -> ChildServer | None:
+def _cpus_of(pid: int | None) -> list[int] | None:
+    """The cores a process may run on (its main thread's), or None when unknown."""
+    import psutil
+
+    if pid is None:
+        return None
+    try:
+        return sorted(psutil.Process(pid).cpu_affinity())
+    except (psutil.Error, AttributeError):  # gone, not ours, or a platform without affinity
+        return None
+
+
+def _start_floor(log, cpus: tuple[int, ...] | None) -> ChildServer | None:
     """The bare gRPC echo, serving; None (with a warning) if it would not start: the bench goes on."""
-    floor = ChildServer("slotvla_server.grpc_floor", [])
+    floor = ChildServer("slotvla_server.grpc_floor", [], cpus)
     try:
         return floor.wait_ready(60.0)
     except (RuntimeError, TimeoutError) as exc:
@@ -388,126 +418,147 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
         if cfg.torch_threads is not None:
             extra += ["--torch-threads", str(cfg.torch_threads)]
         extra += ["--max-episodes", str(max(4096, cfg.episodes + cfg.idle_episodes + 16))]
-        log(f"starting slotvla serve on {cfg.checkpoint} ...")
-        server = LocalServer(cfg.checkpoint, extra).wait_ready()
+        on = f" on CPUs {list(cfg.server_cpus)}" if cfg.server_cpus else ""
+        log(f"starting slotvla serve on {cfg.checkpoint}{on} ...")
+        server = LocalServer(cfg.checkpoint, extra, cfg.server_cpus).wait_ready()
         target, pid = server.target, server.pid
     # Started now, while this process has no gRPC or torch threads yet (it forks), and only beside a
     # server started here: a floor on loopback says nothing about a remote target.
     floor = None
     if server is not None and cfg.episodes == 1 and cfg.inprocess and cfg.grpc_floor:
-        floor = _start_floor(log)
+        floor = _start_floor(log, cfg.server_cpus)
     try:
-        client = PolicyClient(target, token=cfg.token, tls=cfg.tls_ca, timeout_s=120.0)
-        client.wait_until_ready(60.0)
-        info = client.model_info()
-        obs = _synthetic(info, cfg.episodes, cfg.frames)
-        policy = None
-        if cfg.inprocess:
-            import torch
-
-            from slotvla.policy import SlotVLAPolicy
-
-            if cfg.torch_threads:
-                torch.set_num_threads(cfg.torch_threads)
-            policy = SlotVLAPolicy.from_checkpoint(cfg.checkpoint)
-            if policy.spec.checkpoint_digest != info.checkpoint_digest:
-                log(f"warning: the server serves {info.checkpoint_digest}, not {policy.spec.checkpoint_digest}")
-        if cfg.warmup_steps:
-            log(f"warm-up: {cfg.episodes} episodes x {cfg.warmup_steps} steps")
-            _grpc_round(client, obs, cfg.warmup_steps, cfg.encoding, seed0=10_000)
-        # gRPC and in-process alternate, so that a burst of load from other jobs hits both alike;
-        # the best of each is kept.
-        repeats = []
-        for rep in range(cfg.repeats):
-            log(f"[{rep + 1}/{cfg.repeats}] gRPC: {cfg.episodes} episodes x {cfg.steps} steps against {target}")
-            cpu0 = psutil.cpu_times()
-            wall, records = _grpc_round(client, obs, cfg.steps, cfg.encoding, seed0=0)
-            cpu1 = psutil.cpu_times()
-            busy = 100.0 * (1 - (cpu1.idle - cpu0.idle) / max(1e-9, sum(cpu1) - sum(cpu0)))
-            one = {"wall": wall, "records": records, "throughput": len(records) / wall, "cpu_busy": busy}
-            if policy is not None:
-                log(f"[{rep + 1}/{cfg.repeats}] in-process: the same checkpoint at the batch sizes the server used")
-                sizes = [r[1] for r in records]
-                one["inprocess"], one["lat1"] = _inprocess(
-                    policy, obs, _batches_used(sizes), single_steps=min(cfg.steps, 100)
-                )
-            repeats.append(one)
-        best = max(repeats, key=lambda one: one["throughput"])
-        records = best["records"]
-        rtt = [r[0] for r in records]
-        sizes = [r[1] for r in records]
-        result: dict = {
-            "episodes": cfg.episodes,
-            "steps": cfg.steps,
-            "total_steps": len(records),
-            "target": target if cfg.target else "local (started by bench)",
-            "encoding": cfg.encoding,
-            "repeats": cfg.repeats,
-            "latency_ms": percentiles(rtt),
-            "queue_ms": percentiles([r[2] for r in records]),
-            "inference_ms": percentiles([r[3] for r in records]),
-            # per call: round trip minus batcher wait minus model step = client, wire and server code
-            "overhead_ms": percentiles([r[0] - r[2] - r[3] for r in records]),
-            "throughput_steps_per_s": round(best["throughput"], 2),
-            "mean_batch_size": round(float(np.mean(sizes)), 2),
-            "model_steps": len(_batches_used(sizes)),
-            "visual_tokens_per_step": int(info.visual_tokens_per_step),
-            "gmacs_per_step": float(info.gmacs_per_step),
-            "gflops_per_step": float(info.gflops_per_step),
-            "variant": info.variant,
-            "preset": info.preset,
-            "checkpoint_digest": info.checkpoint_digest,
-            "server_max_batch": int(info.max_batch),
-            "server_device": info.device,
-            "torch_threads": cfg.torch_threads,
-            "cpu_busy_percent_before": load_before,
-            "cpu_busy_percent_during_grpc": round(best["cpu_busy"], 1),
-            "cpu_count": os.cpu_count(),
-        }
-        if policy is not None:
-            inproc = max(one["inprocess"] for one in repeats)
-            p50_1 = min(float(np.percentile(one["lat1"], 50)) for one in repeats)
-            back_to_back_gap = result["latency_ms"]["p50"] - p50_1
-            result.update(
-                inprocess_throughput_steps_per_s=round(inproc, 2),
-                serving_efficiency=round(best["throughput"] / inproc, 3),
-                # each repeat's own ratio (its two halves ran back to back, under similar load); median
-                serving_efficiency_paired_median=round(
-                    float(np.median([one["throughput"] / one["inprocess"] for one in repeats])), 3
-                ),
-                inprocess_latency_ms_p50=round(p50_1, 3),
-                # meaningful with --episodes 1: what gRPC, decoding and the batcher add to one step
-                grpc_minus_inprocess_p50_ms=round(back_to_back_gap, 3),
-                grpc_minus_inprocess_p50_ms_back_to_back=round(back_to_back_gap, 3),
-                each_repeat=[
-                    {
-                        "throughput_steps_per_s": round(one["throughput"], 2),
-                        "inprocess_throughput_steps_per_s": round(one["inprocess"], 2),
-                        "serving_efficiency": round(one["throughput"] / one["inprocess"], 3),
-                        "latency_ms_p50": round(float(np.percentile([r[0] for r in one["records"]], 50)), 3),
-                        "inprocess_latency_ms_p50": round(float(np.percentile(one["lat1"], 50)), 3),
-                    }
-                    for one in repeats
-                ],
-            )
-        if policy is not None and cfg.episodes == 1:
-            what = "one gRPC call, one in-process step" + (", one gRPC floor call" if floor else "")
-            log(f"interleaved: 1 episode x {cfg.steps} steps, {what}")
-            triples = _interleaved_single(client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None)
-            result["interleaved"] = _interleaved_summary(triples)
-            result["grpc_minus_inprocess_p50_ms"] = result["interleaved"]["gap_ms"]["p50"]
-        if cfg.idle_episodes:
-            if pid is None:
-                raise ValueError(
-                    "idle_episodes needs the server's pid: omit --target (bench starts it) or give --server-pid"
-                )
-            log(f"memory: {cfg.idle_episodes} idle episodes")
-            metrics_port = server.metrics_port if server is not None else None
-            result["idle_memory"] = _idle_memory(client, info, pid, cfg.idle_episodes, metrics_port)
-        client.close()
-        return result
+        with pinned(cfg.client_cpus):
+            return _measure(cfg, log, target, pid, server=server, floor=floor, load_before=load_before)
     finally:
         if floor is not None:
             floor.stop()
         if server is not None:
             server.stop()
+
+
+def _measure(
+    cfg: BenchConfig,
+    log,
+    target: str,
+    pid: int | None,
+    *,
+    server: LocalServer | None,
+    floor: ChildServer | None,
+    load_before: float,
+) -> dict:
+    """Everything once the servers are up: the rounds, the in-process runs, the pairs, the memory."""
+    import psutil
+
+    client = PolicyClient(target, token=cfg.token, tls=cfg.tls_ca, timeout_s=120.0)
+    client.wait_until_ready(60.0)
+    info = client.model_info()
+    obs = _synthetic(info, cfg.episodes, cfg.frames)
+    policy = None
+    if cfg.inprocess:
+        import torch
+
+        from slotvla.policy import SlotVLAPolicy
+
+        if cfg.torch_threads:
+            torch.set_num_threads(cfg.torch_threads)
+        policy = SlotVLAPolicy.from_checkpoint(cfg.checkpoint)
+        if policy.spec.checkpoint_digest != info.checkpoint_digest:
+            log(f"warning: the server serves {info.checkpoint_digest}, not {policy.spec.checkpoint_digest}")
+    if cfg.warmup_steps:
+        log(f"warm-up: {cfg.episodes} episodes x {cfg.warmup_steps} steps")
+        _grpc_round(client, obs, cfg.warmup_steps, cfg.encoding, seed0=10_000)
+    # gRPC and in-process alternate, so that a burst of load from other jobs hits both alike;
+    # the best of each is kept.
+    repeats = []
+    for rep in range(cfg.repeats):
+        log(f"[{rep + 1}/{cfg.repeats}] gRPC: {cfg.episodes} episodes x {cfg.steps} steps against {target}")
+        cpu0 = psutil.cpu_times()
+        wall, records = _grpc_round(client, obs, cfg.steps, cfg.encoding, seed0=0)
+        cpu1 = psutil.cpu_times()
+        busy = 100.0 * (1 - (cpu1.idle - cpu0.idle) / max(1e-9, sum(cpu1) - sum(cpu0)))
+        one = {"wall": wall, "records": records, "throughput": len(records) / wall, "cpu_busy": busy}
+        if policy is not None:
+            log(f"[{rep + 1}/{cfg.repeats}] in-process: the same checkpoint at the batch sizes the server used")
+            sizes = [r[1] for r in records]
+            one["inprocess"], one["lat1"] = _inprocess(
+                policy, obs, _batches_used(sizes), single_steps=min(cfg.steps, 100)
+            )
+        repeats.append(one)
+    best = max(repeats, key=lambda one: one["throughput"])
+    records = best["records"]
+    rtt = [r[0] for r in records]
+    sizes = [r[1] for r in records]
+    result: dict = {
+        "episodes": cfg.episodes,
+        "steps": cfg.steps,
+        "total_steps": len(records),
+        "target": target if cfg.target else "local (started by bench)",
+        "encoding": cfg.encoding,
+        "repeats": cfg.repeats,
+        "latency_ms": percentiles(rtt),
+        "queue_ms": percentiles([r[2] for r in records]),
+        "inference_ms": percentiles([r[3] for r in records]),
+        # per call: round trip minus batcher wait minus model step = client, wire and server code
+        "overhead_ms": percentiles([r[0] - r[2] - r[3] for r in records]),
+        "throughput_steps_per_s": round(best["throughput"], 2),
+        "mean_batch_size": round(float(np.mean(sizes)), 2),
+        "model_steps": len(_batches_used(sizes)),
+        "visual_tokens_per_step": int(info.visual_tokens_per_step),
+        "gmacs_per_step": float(info.gmacs_per_step),
+        "gflops_per_step": float(info.gflops_per_step),
+        "variant": info.variant,
+        "preset": info.preset,
+        "checkpoint_digest": info.checkpoint_digest,
+        "server_max_batch": int(info.max_batch),
+        "server_device": info.device,
+        "torch_threads": cfg.torch_threads,
+        "cpu_busy_percent_before": load_before,
+        "cpu_busy_percent_during_grpc": round(best["cpu_busy"], 1),
+        "cpu_count": os.cpu_count(),
+        # read back from the processes, not from the flags
+        "server_cpus": _cpus_of(pid),
+        "client_cpus": _cpus_of(os.getpid()),
+    }
+    if policy is not None:
+        inproc = max(one["inprocess"] for one in repeats)
+        p50_1 = min(float(np.percentile(one["lat1"], 50)) for one in repeats)
+        back_to_back_gap = result["latency_ms"]["p50"] - p50_1
+        result.update(
+            inprocess_throughput_steps_per_s=round(inproc, 2),
+            serving_efficiency=round(best["throughput"] / inproc, 3),
+            # each repeat's own ratio (its two halves ran back to back, under similar load); median
+            serving_efficiency_paired_median=round(
+                float(np.median([one["throughput"] / one["inprocess"] for one in repeats])), 3
+            ),
+            inprocess_latency_ms_p50=round(p50_1, 3),
+            # meaningful with --episodes 1: what gRPC, decoding and the batcher add to one step
+            grpc_minus_inprocess_p50_ms=round(back_to_back_gap, 3),
+            grpc_minus_inprocess_p50_ms_back_to_back=round(back_to_back_gap, 3),
+            each_repeat=[
+                {
+                    "throughput_steps_per_s": round(one["throughput"], 2),
+                    "inprocess_throughput_steps_per_s": round(one["inprocess"], 2),
+                    "serving_efficiency": round(one["throughput"] / one["inprocess"], 3),
+                    "latency_ms_p50": round(float(np.percentile([r[0] for r in one["records"]], 50)), 3),
+                    "inprocess_latency_ms_p50": round(float(np.percentile(one["lat1"], 50)), 3),
+                }
+                for one in repeats
+            ],
+        )
+    if policy is not None and cfg.episodes == 1:
+        what = "one gRPC call, one in-process step" + (", one gRPC floor call" if floor else "")
+        log(f"interleaved: 1 episode x {cfg.steps} steps, {what}")
+        triples = _interleaved_single(client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None)
+        result["interleaved"] = _interleaved_summary(triples)
+        result["grpc_minus_inprocess_p50_ms"] = result["interleaved"]["gap_ms"]["p50"]
+    if cfg.idle_episodes:
+        if pid is None:
+            raise ValueError(
+                "idle_episodes needs the server's pid: omit --target (bench starts it) or give --server-pid"
+            )
+        log(f"memory: {cfg.idle_episodes} idle episodes")
+        metrics_port = server.metrics_port if server is not None else None
+        result["idle_memory"] = _idle_memory(client, info, pid, cfg.idle_episodes, metrics_port)
+    client.close()
+    return result

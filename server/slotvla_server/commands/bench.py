@@ -34,30 +34,59 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-grpc-floor", action="store_true", help="with --episodes 1: skip timing a bare gRPC echo beside the server"
     )
+    p.add_argument(
+        "--server-cpus",
+        type=_cpus,
+        default=None,
+        metavar="LIST",
+        help="cores for the server started here, e.g. 0 or 0-3 (Linux; default: all)",
+    )
+    p.add_argument(
+        "--client-cpus",
+        type=_cpus,
+        default=None,
+        metavar="LIST",
+        help="cores for the bench's clients and in-process run, e.g. 1 (Linux; default: all)",
+    )
     p.add_argument("--json", nargs="?", const="-", default=None, metavar="FILE", help="write one JSON object")
+
+
+def _cpus(text: str) -> tuple[int, ...]:
+    from slotvla_server.cpu_affinity import parse_cpus
+
+    try:
+        return parse_cpus(text)
+    except ValueError as exc:  # argparse shows this message and exits 2
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:
     from slotvla_server.benchmark import BenchConfig, run_bench
 
-    cfg = BenchConfig(
-        checkpoint=args.checkpoint,
-        episodes=args.episodes,
-        steps=args.steps,
-        target=args.target,
-        token=args.token,
-        tls_ca=args.tls_ca,
-        encoding=args.encoding,
-        warmup_steps=args.warmup_steps,
-        max_batch=args.max_batch,
-        max_delay_ms=args.max_delay_ms,
-        idle_episodes=args.idle_episodes,
-        server_pid=args.server_pid,
-        inprocess=not args.no_inprocess,
-        repeats=args.repeats,
-        torch_threads=args.torch_threads,
-        grpc_floor=not args.no_grpc_floor,
-    )
+    try:
+        cfg = BenchConfig(
+            checkpoint=args.checkpoint,
+            episodes=args.episodes,
+            steps=args.steps,
+            target=args.target,
+            token=args.token,
+            tls_ca=args.tls_ca,
+            encoding=args.encoding,
+            warmup_steps=args.warmup_steps,
+            max_batch=args.max_batch,
+            max_delay_ms=args.max_delay_ms,
+            idle_episodes=args.idle_episodes,
+            server_pid=args.server_pid,
+            inprocess=not args.no_inprocess,
+            repeats=args.repeats,
+            torch_threads=args.torch_threads,
+            grpc_floor=not args.no_grpc_floor,
+            server_cpus=args.server_cpus,
+            client_cpus=args.client_cpus,
+        )
+    except ValueError as exc:
+        print(f"slotvla bench: error: {exc}", file=sys.stderr)
+        return 2
     result = run_bench(cfg, log=lambda msg: print(msg, file=sys.stderr, flush=True))
     text = json.dumps(result, indent=None if args.json == "-" else 2)
     if args.json == "-":
@@ -85,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
             "visual_tokens_per_step",
             "gflops_per_step",
             "idle_memory",
+            "server_cpus",
+            "client_cpus",
         )
         for k in keys:
             if k in result:
