@@ -18,6 +18,10 @@
 With `repeats` > 1, steps 1 and 2 alternate and the best of each is reported (each repeat too), so
 that load from other jobs on a shared machine hits both sides alike.
 
+`server_cpus` and `client_cpus` pin the server started here (and the echo) and this process to chosen
+cores (`slotvla_server.cpu_affinity`): on a small VM a wake-up across vCPUs costs more than the server's
+own code, so where each side runs is part of what is measured, and the JSON says where each ran.
+
 Optionally, N idle episodes are opened (one step each) to measure the server's resident memory
 growth, which needs the server's pid (known when this module started the server itself).
 """
