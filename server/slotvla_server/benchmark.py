@@ -411,27 +411,27 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
     load_before = round(psutil.cpu_percent(interval=1.0), 1)
     if load_before > 20:
         log(f"warning: the CPUs were {load_before}% busy before the run; other jobs skew both measurements")
-    server = None
+    server = floor = None
     target, pid = cfg.target, cfg.server_pid
-    if target is None:
-        extra = []
-        if cfg.max_batch is not None:
-            extra += ["--max-batch", str(cfg.max_batch)]
-        if cfg.max_delay_ms is not None:
-            extra += ["--max-delay-ms", str(cfg.max_delay_ms)]
-        if cfg.torch_threads is not None:
-            extra += ["--torch-threads", str(cfg.torch_threads)]
-        extra += ["--max-episodes", str(max(4096, cfg.episodes + cfg.idle_episodes + 16))]
-        on = f" on CPUs {list(cfg.server_cpus)}" if cfg.server_cpus else ""
-        log(f"starting slotvla serve on {cfg.checkpoint}{on} ...")
-        server = LocalServer(cfg.checkpoint, extra, cfg.server_cpus).wait_ready()
-        target, pid = server.target, server.pid
-    # Started now, while this process has no gRPC or torch threads yet (it forks), and only beside a
-    # server started here: a floor on loopback says nothing about a remote target.
-    floor = None
-    if server is not None and cfg.episodes == 1 and cfg.inprocess and cfg.grpc_floor:
-        floor = _start_floor(log, cfg.server_cpus)
     try:
+        if target is None:
+            extra = []
+            if cfg.max_batch is not None:
+                extra += ["--max-batch", str(cfg.max_batch)]
+            if cfg.max_delay_ms is not None:
+                extra += ["--max-delay-ms", str(cfg.max_delay_ms)]
+            if cfg.torch_threads is not None:
+                extra += ["--torch-threads", str(cfg.torch_threads)]
+            extra += ["--max-episodes", str(max(4096, cfg.episodes + cfg.idle_episodes + 16))]
+            on = f" on CPUs {list(cfg.server_cpus)}" if cfg.server_cpus else ""
+            log(f"starting slotvla serve on {cfg.checkpoint}{on} ...")
+            server = LocalServer(cfg.checkpoint, extra, cfg.server_cpus)
+            server.wait_ready()
+            target, pid = server.target, server.pid
+        # Started now, while this process has no gRPC or torch threads yet (it forks), and only beside a
+        # server started here: a floor on loopback says nothing about a remote target.
+        if server is not None and cfg.episodes == 1 and cfg.inprocess and cfg.grpc_floor:
+            floor = _start_floor(log, cfg.server_cpus)
         with pinned(cfg.client_cpus):
             return _measure(cfg, log, target, pid, server=server, floor=floor, load_before=load_before)
     finally:

@@ -1,19 +1,25 @@
 """Which CPU cores a process runs on: `slotvla bench --server-cpus 0 --client-cpus 1`.
 
-On a small VM, waking a thread on the other vCPU goes through the hypervisor: on this project's
-2-vCPU machine a bare gRPC round trip costs ~1.0 ms across vCPUs and ~0.6 ms with client and server
-on one (docs/benchmarks/pinned/). A robot controller beside its policy server can share a core,
-because it waits while the server steps; many clients against one server want it on its own core.
+On a small VM, waking a thread on the other vCPU goes through the hypervisor. On this project's
+2-vCPU machine a bare gRPC echo after a model step cost 1.32-1.68 ms unpinned and 0.84-1.16 ms with
+client and server on one core (`grpc_floor_overhead_ms` in docs/benchmarks/pinned/). A robot
+controller beside its policy server can share a core, because it waits while the server steps; many
+clients against one server want the server on a core of its own.
 
-Linux only (`sched_setaffinity`); a deployed server is pinned from outside, with `taskset -c 0
-slotvla serve ...` or `docker run --cpuset-cpus 0`.
+Linux only (`sched_setaffinity`). A deployed server is pinned from outside, with `taskset -c 0
+slotvla serve ...` or `docker run --cpuset-cpus 0`. torch sizes its thread pool by the cores a process
+may use when it starts, so a server pinned before it starts needs no `--torch-threads`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 from collections.abc import Iterator
+
+_PART = re.compile(r"([0-9]+)(?:-([0-9]+))?")  # ASCII digits only: int() would also take '1_0' or '+1'
+_MAX_CPU = 1 << 16  # far above any machine's count; keeps '0-100000000' from building a huge set
 
 
 def parse_cpus(text: str) -> tuple[int, ...]:
@@ -21,13 +27,15 @@ def parse_cpus(text: str) -> tuple[int, ...]:
     want = "expected CPU numbers such as '0', '0,2' or '0-3'"
     cpus: set[int] = set()
     for part in str(text).split(","):
-        first, sep, last = part.strip().partition("-")
-        try:
-            lo, hi = int(first), int(last) if sep else int(first)
-        except ValueError:
-            raise ValueError(f"CPU list {text!r} is not understood: {want}") from None
-        if lo < 0 or hi < lo:
-            raise ValueError(f"CPU range {part.strip()!r} in {text!r} is empty or negative: {want}")
+        match = _PART.fullmatch(part.strip())
+        if match is None:
+            raise ValueError(f"CPU list {text!r} is not understood: {want}")
+        lo = int(match[1])
+        hi = int(match[2]) if match[2] is not None else lo
+        if hi < lo:
+            raise ValueError(f"CPU range {part.strip()!r} in {text!r} is empty: {want}")
+        if hi >= _MAX_CPU:
+            raise ValueError(f"CPU {hi} in {text!r} is beyond any machine's cores: {want}")
         cpus.update(range(lo, hi + 1))
     return tuple(sorted(cpus))
 
@@ -39,7 +47,9 @@ def available_cpus() -> tuple[int, ...]:
 
 
 def check_available(cpus: tuple[int, ...]) -> None:
-    """ValueError if a core in `cpus` is not one this process may use."""
+    """ValueError if `cpus` is empty or names a core this process may not use."""
+    if not cpus:
+        raise ValueError("the CPU list is empty; expected at least one core, such as (0,)")
     have = available_cpus()
     missing = sorted(set(cpus) - set(have))
     if missing:
@@ -53,21 +63,23 @@ def pin_calling_thread(cpus: tuple[int, ...]) -> None:
 
 @contextlib.contextmanager
 def pinned(cpus: tuple[int, ...] | None) -> Iterator[None]:
-    """Run every thread of this process, and the threads it starts meanwhile, on `cpus`; each thread's
-    old mask comes back on exit (threads started meanwhile get the process's old mask). None: no change."""
+    """Run every thread of this process, and the threads it starts meanwhile, on `cpus`. On exit each
+    thread gets its old mask back; threads started meanwhile get the calling thread's. None: no change."""
     if cpus is None:
         yield
         return
     check_available(cpus)
-    before = {tid: os.sched_getaffinity(tid) for tid in _threads()}
     default = os.sched_getaffinity(0)
-    for tid in before:
-        os.sched_setaffinity(tid, cpus)
+    before: dict[int, set[int]] = {}
     try:
+        for tid in _threads():
+            with contextlib.suppress(ProcessLookupError):  # a thread may end while we go through them
+                before[tid] = os.sched_getaffinity(tid)
+                os.sched_setaffinity(tid, cpus)
         yield
     finally:
         for tid in _threads():
-            with contextlib.suppress(ProcessLookupError):  # the thread ended meanwhile
+            with contextlib.suppress(ProcessLookupError):
                 os.sched_setaffinity(tid, before.get(tid, default))
 
 
