@@ -6,8 +6,10 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
 import pytest
-from slotvla_server.benchmark import BenchConfig, _batches_used, percentiles
+from slotvla_client.results import ActResult
+from slotvla_server.benchmark import BenchConfig, _batches_used, _interleaved_summary, percentiles
 from slotvla_server.cpu_affinity import available_cpus
 
 
@@ -89,7 +91,7 @@ def test_one_episode_bench_measures_the_gap_pairwise(checkpoint, tmp_path):
     assert r["grpc_minus_inprocess_p50_ms_back_to_back"] == pytest.approx(
         r["latency_ms"]["p50"] - r["inprocess_latency_ms_p50"], abs=2e-3
     )
-    # the bench started the server, so each pair was followed by a bare gRPC echo: the transport's floor
+    # the bench started the server, so a second phase timed a bare gRPC echo: the transport's floor
     assert pairs["grpc_floor_overhead_ms"]["p50"] > 0
     assert pairs["overhead_ms"]["p50"] > 0
     assert pairs["overhead_over_floor_ms"]["mean"] == pytest.approx(
@@ -106,3 +108,20 @@ def test_the_floor_can_be_left_out(checkpoint, tmp_path):
     assert main(argv) == 0
     pairs = json.loads(out.read_text())["interleaved"]
     assert pairs["steps"] == 2 and "grpc_floor_overhead_ms" not in pairs
+
+
+def _answer(round_trip_ms: float, inference_ms: float) -> ActResult:
+    return ActResult(0, np.zeros(7, np.float32), {}, 0.25, inference_ms, 1, round_trip_ms, False, None)
+
+
+def test_the_gap_splits_into_overhead_and_step_and_the_floor_comes_from_its_own_phase():
+    # gRPC calls of 14, 15, 16 ms (0.25 queued, steps of 12, 12.5, 13) against in-process steps of 12, 12, 13
+    pairs = [(_answer(14.0, 12.0), 12.0), (_answer(15.0, 12.5), 12.0), (_answer(16.0, 13.0), 13.0)]
+    floor_pairs = [(12.0, 13.0), (11.0, 12.5), (13.0, 13.5)]  # in-process ms, then the echo busy that long
+    s = _interleaved_summary(pairs, floor_pairs)
+    assert s["steps"] == 3 and s["gap_ms"]["p50"] == 3.0  # 2, 3, 3
+    assert s["overhead_ms"]["p50"] == 2.25  # 14 - 12.25, 15 - 12.75, 16 - 13.25
+    assert s["server_step_minus_inprocess_ms"]["p50"] == 0.0  # 0, 0.5, 0
+    assert s["grpc_floor_overhead_ms"]["p50"] == 1.0  # 1, 1.5, 0.5
+    assert s["overhead_over_floor_ms"] == {"p50": 1.25, "mean": 1.25}  # 2.25 - 1.0 both
+    assert "grpc_floor_overhead_ms" not in _interleaved_summary(pairs, None)

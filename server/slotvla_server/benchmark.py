@@ -11,16 +11,16 @@
    of two ~12 ms latencies measured minutes apart moves by more than the 2 ms it is meant to show on
    a shared VM (the machine's speed drifts from minute to minute); measured pairwise, the drift and
    the cache state hit both sides of each pair alike. The back-to-back figure is kept beside it.
-   When the bench started the server itself, each pair is followed by a call to a bare `grpc.aio`
-   echo (`grpc_floor`) whose handler is busy as long as the pair's in-process step: what gRPC Python
-   alone costs on this machine, against which the server's own overhead is measured.
+   When the bench started the server itself, a second phase as long pairs each in-process step with a
+   call to a bare `grpc.aio` echo (`grpc_floor`) whose handler is busy as long as that step took: what
+   gRPC Python alone costs on this machine, against which the server's own overhead is measured.
 
 With `repeats` > 1, steps 1 and 2 alternate and the best of each is reported (each repeat too), so
 that load from other jobs on a shared machine hits both sides alike.
 
 `server_cpus` and `client_cpus` pin the server started here (and the echo) and this process to chosen
-cores (`slotvla_server.cpu_affinity`): on a small VM a wake-up across vCPUs costs more than the server's
-own code, so where each side runs is part of what is measured, and the JSON says where each ran.
+cores (`slotvla_server.cpu_affinity`): on a small VM a wake-up across vCPUs costs about as much as the
+server's own code, so where each side runs is part of what is measured, and the JSON says where each ran.
 
 Optionally, N idle episodes are opened (one step each) to measure the server's resident memory
 growth, which needs the server's pid (known when this module started the server itself).
@@ -270,22 +270,46 @@ def _inprocess(policy, obs, batches: list[int], single_steps: int):
 
 
 def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding: str, floor_target=None):
-    """One episode over gRPC and one in-process, stepped in turn on the same frames; with
-    `floor_target` (a running grpc_floor server), each pair is followed by a floor call whose handler
-    is busy as long as that pair's in-process step took. Nothing overlaps.
-    -> per step (ActResult of the gRPC call, in-process step ms, floor round trip ms or None)."""
+    """One episode over gRPC and one in-process, stepped in turn on the same frames -> per step
+    (ActResult of the gRPC call, in-process step ms). Then, with `floor_target` (a running grpc_floor
+    server), a second phase of the same length: an in-process step, then a floor call whose handler is
+    busy as long as that step took -> per step (in-process ms, floor round trip ms); else None.
+
+    The floor has a phase of its own because a third call inside each pair would make the policy
+    server wait twice as long between its steps as this process waits between its own, and a step that
+    follows a longer pause runs slower on a VM (benchmarks/policy_step.py --pauses-ms): in these pairs
+    each side waits exactly one of the other's turns. Nothing overlaps.
+    """
     import grpc
 
     from .grpc_floor import METHOD
 
+    pairs = _interleave(client, policy, obs, steps, encoding)
     if floor_target is None:
-        return _interleave(client, policy, obs, steps, encoding, None)
+        return pairs, None
     with grpc.insecure_channel(floor_target, options=[("grpc.max_send_message_length", 64 * 2**20)]) as channel:
-        return _interleave(client, policy, obs, steps, encoding, channel.unary_unary(METHOD))
+        return pairs, _floor_pairs(policy, obs, steps, encoding, channel.unary_unary(METHOD))
 
 
-def _interleave(client, policy, obs, steps: int, encoding: str, floor_call):
-    """The loop of `_interleaved_single`; `floor_call` is the floor's method on an open channel, or None."""
+def _interleave(client, policy, obs, steps: int, encoding: str):
+    """The gRPC / in-process pairs of `_interleaved_single`."""
+    imgs, prop = obs[0]
+    cams = list(policy.spec.cameras)
+    state = policy.new_episode(INSTRUCTION, 0)
+    pairs = []
+    with client.start_episode(INSTRUCTION, seed=0) as ep:
+        for k in range(steps):
+            frame = imgs[k % len(imgs)]
+            r = ep.act(frame, prop[k % len(prop)], encoding=encoding)
+            images = np.stack([frame[c] for c in cams])[None]  # (1, n_cameras, H, W, 3)
+            t0 = time.perf_counter()
+            state = policy.step([state], images, prop[k % len(prop)][None]).states[0]
+            pairs.append((r, (time.perf_counter() - t0) * 1e3))
+    return pairs
+
+
+def _floor_pairs(policy, obs, steps: int, encoding: str, floor_call):
+    """The in-process / floor pairs of `_interleaved_single`; `floor_call` is the floor's method."""
     from slotvla_client._proto import policy_pb2 as pb
     from slotvla_client.images import encode_observation
 
@@ -293,51 +317,45 @@ def _interleave(client, policy, obs, steps: int, encoding: str, floor_call):
 
     imgs, prop = obs[0]
     cams = list(policy.spec.cameras)
+    payloads = []
+    for k in range(len(imgs)):  # the same bytes the policy server gets
+        observation = encode_observation(imgs[k], prop[k], encoding)
+        payloads.append(pb.ActRequest(episode_id="0" * 32, step=k, observation=observation).SerializeToString())
+    floor_call(request_bytes(0.0, payloads[0]), timeout=60)  # connect before timing
     state = policy.new_episode(INSTRUCTION, 0)
-    payloads = {}
-    if floor_call is not None:
-        for k in range(len(imgs)):  # the same bytes the policy server gets
-            observation = encode_observation(imgs[k], prop[k], encoding)
-            payloads[k] = pb.ActRequest(episode_id="0" * 32, step=k, observation=observation).SerializeToString()
-        floor_call(request_bytes(0.0, payloads[0]), timeout=60)  # connect before timing
-    triples = []
-    with client.start_episode(INSTRUCTION, seed=0) as ep:
-        for k in range(steps):
-            frame = imgs[k % len(imgs)]
-            r = ep.act(frame, prop[k % len(prop)], encoding=encoding)
-            images = np.stack([frame[c] for c in cams])[None]  # (1, n_cameras, H, W, 3)
-            proprio = prop[k % len(prop)][None]
-            t0 = time.perf_counter()
-            state = policy.step([state], images, proprio).states[0]
-            inprocess_ms = (time.perf_counter() - t0) * 1e3
-            floor_ms = None
-            if floor_call is not None:
-                data = request_bytes(inprocess_ms, payloads[k % len(imgs)])
-                t0 = time.perf_counter()
-                floor_call(data, timeout=60)
-                floor_ms = (time.perf_counter() - t0) * 1e3
-            triples.append((r, inprocess_ms, floor_ms))
-    return triples
+    pairs = []
+    for k in range(steps):
+        frame = imgs[k % len(imgs)]
+        images = np.stack([frame[c] for c in cams])[None]
+        t0 = time.perf_counter()
+        state = policy.step([state], images, prop[k % len(prop)][None]).states[0]
+        inprocess_ms = (time.perf_counter() - t0) * 1e3
+        data = request_bytes(inprocess_ms, payloads[k % len(imgs)])
+        t0 = time.perf_counter()
+        floor_call(data, timeout=60)
+        pairs.append((inprocess_ms, (time.perf_counter() - t0) * 1e3))
+    return pairs
 
 
-def _interleaved_summary(triples) -> dict:
+def _interleaved_summary(pairs, floor_pairs=None) -> dict:
     """The pairwise gap and what it is made of (see `_interleaved_single`)."""
-    rtt = [r.round_trip_ms for r, _, _ in triples]
-    inproc = [i for _, i, _ in triples]
-    overhead = [r.round_trip_ms - r.queue_ms - r.inference_ms for r, _, _ in triples]
+    rtt = [r.round_trip_ms for r, _ in pairs]
+    inproc = [i for _, i in pairs]
+    overhead = percentiles([r.round_trip_ms - r.queue_ms - r.inference_ms for r, _ in pairs])
     out = {
-        "steps": len(triples),
+        "steps": len(pairs),
         "latency_ms_p50": round(float(np.percentile(rtt, 50)), 3),
         "inprocess_latency_ms_p50": round(float(np.percentile(inproc, 50)), 3),
         "gap_ms": percentiles([g - i for g, i in zip(rtt, inproc, strict=True)]),
         # the gap = the call's overhead + how much slower the server's step was than the paired one
-        "overhead_ms": percentiles(overhead),
-        "server_step_minus_inprocess_ms": percentiles([r.inference_ms - i for (r, i, _) in triples]),
+        "overhead_ms": overhead,
+        "server_step_minus_inprocess_ms": percentiles([r.inference_ms - i for r, i in pairs]),
     }
-    if triples and triples[0][2] is not None:
-        floor = [f - i for _, i, f in triples]  # the floor call's round trip minus its busy time
-        out["grpc_floor_overhead_ms"] = percentiles(floor)
-        out["overhead_over_floor_ms"] = percentiles([o - f for o, f in zip(overhead, floor, strict=True)])
+    if floor_pairs:
+        floor = percentiles([f - i for i, f in floor_pairs])  # the floor call's round trip minus its busy time
+        out["grpc_floor_overhead_ms"] = floor
+        # two phases, so no per-call pairing: the difference of their p50s and of their means
+        out["overhead_over_floor_ms"] = {k: round(overhead[k] - floor[k], 3) for k in ("p50", "mean")}
     return out
 
 
@@ -551,10 +569,12 @@ def _measure(
             ],
         )
     if policy is not None and cfg.episodes == 1:
-        what = "one gRPC call, one in-process step" + (", one gRPC floor call" if floor else "")
-        log(f"interleaved: 1 episode x {cfg.steps} steps, {what}")
-        triples = _interleaved_single(client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None)
-        result["interleaved"] = _interleaved_summary(triples)
+        then = ", then in-process steps paired with gRPC floor calls" if floor else ""
+        log(f"interleaved: 1 episode x {cfg.steps} steps, one gRPC call and one in-process step in turn{then}")
+        pairs, floor_pairs = _interleaved_single(
+            client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None
+        )
+        result["interleaved"] = _interleaved_summary(pairs, floor_pairs)
         result["grpc_minus_inprocess_p50_ms"] = result["interleaved"]["gap_ms"]["p50"]
     if cfg.idle_episodes:
         if pid is None:
