@@ -1,10 +1,9 @@
 """Which CPU cores a process runs on: `slotvla bench --server-cpus 0 --client-cpus 1`.
 
-On a small VM, waking a thread on the other vCPU goes through the hypervisor. On this project's
-2-vCPU machine a bare gRPC echo after a model step cost 1.32-1.68 ms unpinned and 0.84-1.16 ms with
-client and server on one core (`grpc_floor_overhead_ms` in docs/benchmarks/pinned/). A robot
-controller beside its policy server can share a core, because it waits while the server steps; many
-clients against one server want the server on a core of its own.
+On a small VM, waking a thread on the other vCPU goes through the hypervisor, which a context switch
+on one core does not. A robot controller beside its policy server can share a core, because it waits
+while the server steps; many clients against one server want the server on a core of its own. The
+README's serving benchmark has both cases measured (docs/benchmarks/pinned/).
 
 Linux only (`sched_setaffinity`). A deployed server is pinned from outside, with `taskset -c 0
 slotvla serve ...` or `docker run --cpuset-cpus 0`. torch sizes its thread pool by the cores a process
