@@ -115,13 +115,16 @@ def _answer(round_trip_ms: float, inference_ms: float) -> ActResult:
 
 
 def test_the_gap_splits_into_overhead_and_step_and_the_floor_comes_from_its_own_phase():
-    # gRPC calls of 14, 15, 16 ms (0.25 queued, steps of 12, 12.5, 13) against in-process steps of 12, 12, 13
-    pairs = [(_answer(14.0, 12.0), 12.0), (_answer(15.0, 12.5), 12.0), (_answer(16.0, 13.0), 13.0)]
-    floor_pairs = [(12.0, 13.0), (11.0, 12.5), (13.0, 13.5)]  # in-process ms, then the echo busy that long
+    # gRPC calls of 14, 15, 16 ms (0.25 queued, steps of 12.5, 13, 13) against in-process steps of 12, 12, 13
+    pairs = [(_answer(14.0, 12.5), 12.0), (_answer(15.0, 13.0), 12.0), (_answer(16.0, 13.0), 13.0)]
+    floor_pairs = [(12.0, 13.0), (11.0, 12.5), (13.0, 13.5)]  # in-process ms, then the echo's round trip
     s = _interleaved_summary(pairs, floor_pairs)
     assert s["steps"] == 3 and s["gap_ms"]["p50"] == 3.0  # 2, 3, 3
-    assert s["overhead_ms"]["p50"] == 2.25  # 14 - 12.25, 15 - 12.75, 16 - 13.25
-    assert s["server_step_minus_inprocess_ms"]["p50"] == 0.0  # 0, 0.5, 0
+    assert s["latency_ms_p50"] == 15.0 and s["inprocess_latency_ms_p50"] == 12.0
+    assert s["floor_phase_inprocess_latency_ms_p50"] == 12.0  # 12, 11, 13
+    assert s["overhead_ms"]["p50"] == 1.75  # 14 - 12.75, 15 - 13.25, 16 - 13.25
+    assert s["server_step_minus_inprocess_ms"]["p50"] == 0.5  # 0.5, 1, 0
     assert s["grpc_floor_overhead_ms"]["p50"] == 1.0  # 1, 1.5, 0.5
-    assert s["overhead_over_floor_ms"] == {"p50": 1.25, "mean": 1.25}  # 2.25 - 1.0 both
+    # p50 1.75 - 1.0; mean 1.917 - 1.0 (equal to the mean of differences, as means are)
+    assert s["overhead_over_floor_ms"] == {"p50": 0.75, "mean": 0.917}
     assert "grpc_floor_overhead_ms" not in _interleaved_summary(pairs, None)

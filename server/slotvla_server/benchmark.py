@@ -11,6 +11,7 @@
    of two ~12 ms latencies measured minutes apart moves by more than the 2 ms it is meant to show on
    a shared VM (the machine's speed drifts from minute to minute); measured pairwise, the drift and
    the cache state hit both sides of each pair alike. The back-to-back figure is kept beside it.
+   The floor comparison below is across two phases (a difference of p50s and of means), not paired.
    When the bench started the server itself, a second phase as long pairs each in-process step with a
    call to a bare `grpc.aio` echo (`grpc_floor`) whose handler is busy as long as that step took: what
    gRPC Python alone costs on this machine, against which the server's own overhead is measured.
@@ -275,10 +276,10 @@ def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding:
     server), a second phase of the same length: an in-process step, then a floor call whose handler is
     busy as long as that step took -> per step (in-process ms, floor round trip ms); else None.
 
-    The floor has a phase of its own because a third call inside each pair would make the policy
-    server wait twice as long between its steps as this process waits between its own, and a step that
-    follows a longer pause runs slower on a VM (benchmarks/policy_step.py --pauses-ms): in these pairs
-    each side waits exactly one of the other's turns. Nothing overlaps.
+    The floor has a phase of its own so that in the first phase each side's model step follows the
+    other side's. With the echo inside each pair (gRPC, in-process, echo), the server's step followed
+    the echo's busy loop and the in-process step followed the server's step, and on this project's VM
+    the server's step came out slower than its pair. Nothing overlaps.
     """
     import grpc
 
@@ -356,6 +357,8 @@ def _interleaved_summary(pairs, floor_pairs=None) -> dict:
         out["grpc_floor_overhead_ms"] = floor
         # two phases, so no per-call pairing: the difference of their p50s and of their means
         out["overhead_over_floor_ms"] = {k: round(overhead[k] - floor[k], 3) for k in ("p50", "mean")}
+        # beside the first phase's: drift of the machine between the two phases shows here
+        out["floor_phase_inprocess_latency_ms_p50"] = round(float(np.percentile([i for i, _ in floor_pairs], 50)), 3)
     return out
 
 

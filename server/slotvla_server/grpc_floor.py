@@ -1,7 +1,8 @@
 """The floor gRPC Python puts under any server here: a bare `grpc.aio` echo with a busy handler.
 
-`slotvla bench --episodes 1` calls it beside the policy server, with the same request bytes, and has
-its handler keep the CPU busy exactly as long as the in-process model step it pairs with took. What such a call
+`slotvla bench --episodes 1` calls it in a phase of its own after the policy server's pairs, with the
+same request bytes, and has its handler keep the CPU busy exactly as long as the in-process model step
+it pairs with took. What such a call
 costs beyond that busy time is the transport alone: the client's and server's gRPC stacks, loopback
 TCP, and the wake-ups of sleeping threads. A gRPC Python server
 cannot be cheaper than this, so
