@@ -27,14 +27,15 @@ def test_bench_writes_the_documented_json(checkpoint, tmp_path):
 
     out = tmp_path / "bench.json"
     argv = ["bench", "--checkpoint", str(checkpoint), "--episodes", "3", "--steps", "4", "--warmup-steps", "1",
-            "--max-delay-ms", "20", "--idle-episodes", "5", "--json", str(out)]  # fmt: skip
+            "--max-delay-ms", "20", "--idle-episodes", "5", "--stream", "--json", str(out)]  # fmt: skip
     assert main(argv) == 0
     r = json.loads(out.read_text())
     for key in ("episodes", "steps", "latency_ms", "throughput_steps_per_s", "inprocess_throughput_steps_per_s",
                 "serving_efficiency", "inprocess_latency_ms_p50", "mean_batch_size", "visual_tokens_per_step",
                 "gflops_per_step"):  # fmt: skip
         assert key in r, key
-    assert (r["episodes"], r["steps"], r["total_steps"]) == (3, 4, 12)
+    # three episodes, each on its own StreamEpisode call, batched together by the server
+    assert (r["episodes"], r["steps"], r["total_steps"], r["rpc"]) == (3, 4, 12, "StreamEpisode")
     assert r["latency_ms"]["p50"] <= r["latency_ms"]["p90"] <= r["latency_ms"]["p99"]
     assert 0 < r["overhead_ms"]["p50"] < r["latency_ms"]["p50"]
     assert 1 <= r["mean_batch_size"] <= 3
@@ -80,7 +81,7 @@ def test_one_episode_bench_measures_the_gap_pairwise(checkpoint, tmp_path):
     assert main(argv) == 0
     r = json.loads(out.read_text())
     # client and server shared one core (read back from the processes), and this process got its cores back
-    assert r["server_cpus"] == r["client_cpus"] == [int(core)]
+    assert r["server_cpus"] == r["client_cpus"] == [int(core)] and r["rpc"] == "Act"
     assert os.sched_getaffinity(0) == set(available_cpus())
     pairs = r["interleaved"]
     assert pairs["steps"] == 6

@@ -271,6 +271,44 @@ def test_stream_episode_acts_like_unary_and_ends_on_close(client, stub, policy):
     assert err.value.code() == grpc.StatusCode.NOT_FOUND
 
 
+def test_a_streamed_episode_carries_its_slots_like_a_unary_one_and_ends_with_its_stream(client, stub, policy):
+    obs = frames(policy, 4, seed=14)
+    reference = run_alone(client, obs, seed=43)
+    with client.stream_episode(INSTRUCTION, seed=43) as ep:
+        got = [ep.act(img, prop) for img, prop in obs]
+    assert [r.step for r in got] == [0, 1, 2, 3] and ep.end() == 4
+    for g, r in zip(got, reference, strict=True):
+        np.testing.assert_allclose(g.values, r.values, atol=1e-5)
+        assert g.round_trip_ms > 0 and g.batch_size == 1
+    # end() returned after the server's status: the episode is gone there already
+    with pytest.raises(grpc.RpcError) as err:
+        stub.EndEpisode(pb.EndEpisodeRequest(episode_id=ep.episode_id))
+    assert err.value.code() == grpc.StatusCode.NOT_FOUND
+    with pytest.raises(PolicyError, match="was ended") as ended:
+        ep.act(*obs[0])
+    assert ended.value.code == grpc.StatusCode.FAILED_PRECONDITION
+
+
+def test_a_refused_streamed_step_names_the_field_and_ends_the_episode(client, stub, policy):
+    img, prop = frames(policy, 1, seed=15)[0]
+    ep = client.stream_episode(INSTRUCTION, seed=44)
+    ep.act(img, prop)
+    with pytest.raises(PolicyError, match=r"observation.proprio has .* values.*episode .* ended") as err:
+        ep.act(img, np.zeros(len(prop) + 1, np.float32))
+    assert err.value.code == grpc.StatusCode.INVALID_ARGUMENT and ep.ended
+    with pytest.raises(grpc.RpcError) as gone:
+        stub.EndEpisode(pb.EndEpisodeRequest(episode_id=ep.episode_id))
+    assert gone.value.code() == grpc.StatusCode.NOT_FOUND
+    # the server goes on serving others
+    with client.stream_episode(INSTRUCTION, seed=45) as other:
+        assert other.act(img, prop).step == 0
+
+
+def test_a_stream_needs_a_positive_deadline(client):
+    with pytest.raises(ValueError, match="deadline_s is 0"):
+        client.stream_episode(INSTRUCTION, deadline_s=0)
+
+
 def test_stream_rejects_a_second_episode(stub, policy):
     obs = frames(policy, 1, seed=13)[0]
     a = stub.StartEpisode(pb.StartEpisodeRequest(instruction=INSTRUCTION))

@@ -11,5 +11,15 @@ from .client import Episode, PolicyClient
 from .errors import PolicyError
 from .images import encode_image, encode_observation
 from .results import ActResult, Explanation
+from .streamed import StreamedEpisode
 
-__all__ = ["ActResult", "Episode", "Explanation", "PolicyClient", "PolicyError", "encode_image", "encode_observation"]
+__all__ = [
+    "ActResult",
+    "Episode",
+    "Explanation",
+    "PolicyClient",
+    "PolicyError",
+    "StreamedEpisode",
+    "encode_image",
+    "encode_observation",
+]

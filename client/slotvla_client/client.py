@@ -24,6 +24,7 @@ from ._proto import policy_pb2_grpc as pb_grpc
 from .errors import PolicyError
 from .images import encode_observation
 from .results import ActResult
+from .streamed import StreamedEpisode
 
 T = TypeVar("T")
 
@@ -105,12 +106,24 @@ class PolicyClient:
 
     def start_episode(self, instruction: str, seed: int | None = None, episode_id: str | None = None) -> Episode:
         """Open an episode on the server; use it as a context manager so that it is always ended."""
+        return Episode(self, self._start(instruction, seed, episode_id))
+
+    def stream_episode(
+        self, instruction: str, seed: int | None = None, episode_id: str | None = None, deadline_s: float = 3600.0
+    ) -> StreamedEpisode:
+        """Open an episode whose steps travel on one `StreamEpisode` call, within `deadline_s` in all:
+        faster per step than `start_episode`, but nothing is retried (see slotvla_client.streamed)."""
+        if not deadline_s > 0:
+            raise ValueError(f"deadline_s is {deadline_s}, expected a positive number of seconds")
+        return StreamedEpisode(self, self._start(instruction, seed, episode_id), deadline_s)
+
+    def _start(self, instruction: str, seed: int | None, episode_id: str | None) -> pb.StartEpisodeResponse:
+        # the id is made here, so a retried StartEpisode reopens the same episode
         episode_id = episode_id or uuid.uuid4().hex
         request = pb.StartEpisodeRequest(instruction=instruction, episode_id=episode_id)
         if seed is not None:
             request.seed = int(seed)
-        response = self._call(self._stub.StartEpisode, request)
-        return Episode(self, response)
+        return self._call(self._stub.StartEpisode, request)
 
     def wait_until_ready(self, timeout_s: float = 30.0) -> None:
         """Block until the channel connects (raises PolicyError UNAVAILABLE after `timeout_s`)."""

@@ -69,6 +69,7 @@ class BenchConfig:
     repeats: int = 1  # gRPC and in-process rounds, alternated; the best of each is reported
     torch_threads: int | None = None  # for the server started here and the in-process run alike
     grpc_floor: bool = True  # with 1 episode and a server started here: also time a bare gRPC echo
+    stream: bool = False  # steps on one StreamEpisode call per episode instead of one Act each
     server_cpus: tuple[int, ...] | None = None  # cores for the server started here (and the floor); None: all
     client_cpus: tuple[int, ...] | None = None  # cores for this process: clients and the in-process run
 
@@ -188,7 +189,12 @@ def _synthetic(info, episodes: int, frames: int, seed: int = 0):
     return obs
 
 
-def _grpc_round(client: PolicyClient, obs, steps: int, encoding: str, seed0: int):
+def _open(client: PolicyClient, stream: bool, seed: int):
+    """An episode of the bench's instruction: steps by StreamEpisode (`stream`) or by unary Act."""
+    return (client.stream_episode if stream else client.start_episode)(INSTRUCTION, seed=seed)
+
+
+def _grpc_round(client: PolicyClient, obs, steps: int, encoding: str, seed0: int, stream: bool = False):
     """All episodes concurrently, one thread each -> (wall seconds, per-call records)."""
     barrier = threading.Barrier(len(obs) + 1)
     records: list[list[tuple[float, int, float, float]]] = [[] for _ in obs]
@@ -197,7 +203,7 @@ def _grpc_round(client: PolicyClient, obs, steps: int, encoding: str, seed0: int
     def episode(i: int) -> None:
         imgs, prop = obs[i]
         try:
-            with client.start_episode(INSTRUCTION, seed=seed0 + i) as ep:
+            with _open(client, stream, seed0 + i) as ep:
                 barrier.wait()
                 for k in range(steps):
                     r = ep.act(imgs[k % len(imgs)], prop[k % len(prop)], encoding=encoding)
@@ -270,7 +276,9 @@ def _inprocess(policy, obs, batches: list[int], single_steps: int):
     return throughput, lat
 
 
-def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding: str, floor_target=None):
+def _interleaved_single(
+    client: PolicyClient, policy, obs, steps: int, encoding: str, floor_target=None, stream: bool = False
+):
     """One episode over gRPC and one in-process, stepped in turn on the same frames -> per step
     (ActResult of the gRPC call, in-process step ms). Then, with `floor_target` (a running grpc_floor
     server), a second phase of the same length: an in-process step, then a floor call whose handler is
@@ -285,20 +293,20 @@ def _interleaved_single(client: PolicyClient, policy, obs, steps: int, encoding:
 
     from .grpc_floor import METHOD
 
-    pairs = _interleave(client, policy, obs, steps, encoding)
+    pairs = _interleave(client, policy, obs, steps, encoding, stream)
     if floor_target is None:
         return pairs, None
     with grpc.insecure_channel(floor_target, options=[("grpc.max_send_message_length", 64 * 2**20)]) as channel:
         return pairs, _floor_pairs(policy, obs, steps, encoding, channel.unary_unary(METHOD))
 
 
-def _interleave(client, policy, obs, steps: int, encoding: str):
+def _interleave(client, policy, obs, steps: int, encoding: str, stream: bool = False):
     """The gRPC / in-process pairs of `_interleaved_single`."""
     imgs, prop = obs[0]
     cams = list(policy.spec.cameras)
     state = policy.new_episode(INSTRUCTION, 0)
     pairs = []
-    with client.start_episode(INSTRUCTION, seed=0) as ep:
+    with _open(client, stream, 0) as ep:
         for k in range(steps):
             frame = imgs[k % len(imgs)]
             r = ep.act(frame, prop[k % len(prop)], encoding=encoding)
@@ -492,14 +500,14 @@ def _measure(
             log(f"warning: the server serves {info.checkpoint_digest}, not {policy.spec.checkpoint_digest}")
     if cfg.warmup_steps:
         log(f"warm-up: {cfg.episodes} episodes x {cfg.warmup_steps} steps")
-        _grpc_round(client, obs, cfg.warmup_steps, cfg.encoding, seed0=10_000)
+        _grpc_round(client, obs, cfg.warmup_steps, cfg.encoding, seed0=10_000, stream=cfg.stream)
     # gRPC and in-process alternate, so that a burst of load from other jobs hits both alike;
     # the best of each is kept.
     repeats = []
     for rep in range(cfg.repeats):
         log(f"[{rep + 1}/{cfg.repeats}] gRPC: {cfg.episodes} episodes x {cfg.steps} steps against {target}")
         cpu0 = psutil.cpu_times()
-        wall, records = _grpc_round(client, obs, cfg.steps, cfg.encoding, seed0=0)
+        wall, records = _grpc_round(client, obs, cfg.steps, cfg.encoding, seed0=0, stream=cfg.stream)
         cpu1 = psutil.cpu_times()
         busy = 100.0 * (1 - (cpu1.idle - cpu0.idle) / max(1e-9, sum(cpu1) - sum(cpu0)))
         one = {"wall": wall, "records": records, "throughput": len(records) / wall, "cpu_busy": busy}
@@ -520,6 +528,7 @@ def _measure(
         "total_steps": len(records),
         "target": target if cfg.target else "local (started by bench)",
         "encoding": cfg.encoding,
+        "rpc": "StreamEpisode" if cfg.stream else "Act",
         "repeats": cfg.repeats,
         "latency_ms": percentiles(rtt),
         "queue_ms": percentiles([r[2] for r in records]),
@@ -575,7 +584,7 @@ def _measure(
         then = ", then in-process steps paired with gRPC floor calls" if floor else ""
         log(f"interleaved: 1 episode x {cfg.steps} steps, one gRPC call and one in-process step in turn{then}")
         pairs, floor_pairs = _interleaved_single(
-            client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None
+            client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None, cfg.stream
         )
         result["interleaved"] = _interleaved_summary(pairs, floor_pairs)
         result["grpc_minus_inprocess_p50_ms"] = result["interleaved"]["gap_ms"]["p50"]

@@ -23,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup-steps", type=int, default=5, help="steps per episode in a warm-up round first")
     p.add_argument("--encoding", choices=("raw", "png", "jpeg"), default="raw", help="image encoding on the wire")
     p.add_argument("--token", default=None, help="bearer token of the server")
+    p.add_argument(
+        "--stream", action="store_true", help="each episode's steps on one StreamEpisode call (default: unary Act)"
+    )
     p.add_argument("--tls-ca", default=None, help="PEM CA certificate: connect with TLS")
     p.add_argument("--max-batch", type=int, default=None, help="for the server started here")
     p.add_argument("--max-delay-ms", type=float, default=None, help="for the server started here")
@@ -81,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
             repeats=args.repeats,
             torch_threads=args.torch_threads,
             grpc_floor=not args.no_grpc_floor,
+            stream=args.stream,
             server_cpus=args.server_cpus,
             client_cpus=args.client_cpus,
         )

@@ -1,0 +1,110 @@
+"""`StreamedEpisode`: an episode whose steps travel on one `StreamEpisode` call instead of one `Act` each.
+
+A unary `Act` opens a new HTTP/2 stream per step: headers, a deadline, a server task. On one open stream
+a step is one message each way, which on this project's 2-vCPU VM took ~0.5 ms off every step (the
+README's serving benchmark, `slotvla bench --stream`). What it gives up:
+
+- one deadline for the whole episode (`deadline_s`), not one per step;
+- no retries: the server ends the episode when its stream ends, so a broken connection, and also a step
+  the server refuses (INVALID_ARGUMENT and the like), ends the episode. Open a new one to go on.
+
+Use `Episode` (unary `Act`) where steps must survive a reconnect; use this beside a robot that streams.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import time
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+import grpc
+import numpy as np
+
+from ._proto import policy_pb2 as pb
+from .errors import PolicyError
+from .images import encode_observation
+from .results import ActResult
+
+if TYPE_CHECKING:
+    from .client import PolicyClient
+
+_END = object()  # put on the request queue: the client half-closes the stream
+
+
+class StreamedEpisode:
+    """One live episode on one `StreamEpisode` call: `act` once per control step, then `end` (or `with`)."""
+
+    def __init__(self, client: PolicyClient, started: pb.StartEpisodeResponse, deadline_s: float) -> None:
+        self.episode_id: str = started.episode_id
+        self.seed: int = int(started.seed)
+        self.model_info: pb.ModelInfo = started.model_info
+        self.idle_ttl_s: float = float(started.idle_ttl_s)
+        self.step = 0  # the next step to send
+        self.ended = False
+        # gRPC reads the requests on its own thread, from this blocking iterator
+        self._requests: queue.SimpleQueue = queue.SimpleQueue()
+        self._responses = client._stub.StreamEpisode(
+            iter(self._requests.get, _END), timeout=deadline_s, metadata=client._metadata
+        )
+
+    def act(
+        self,
+        images: Mapping[str, np.ndarray],
+        proprio,
+        explain: bool = False,
+        encoding: str = "raw",
+        jpeg_quality: int = 95,
+    ) -> ActResult:
+        """Send one step: {camera: upright (H, W, 3) uint8 RGB}, (proprio_dim,) floats -> ActResult.
+
+        A refused step raises PolicyError and ends the episode (see the module docstring)."""
+        if self.ended:
+            raise PolicyError(grpc.StatusCode.FAILED_PRECONDITION, f"episode {self.episode_id} was ended")
+        request = pb.ActRequest(
+            episode_id=self.episode_id,
+            step=self.step,
+            observation=encode_observation(images, proprio, encoding, jpeg_quality),
+            want_explanation=explain,
+        )
+        t0 = time.perf_counter()
+        self._requests.put(request)
+        try:
+            response = next(self._responses)
+        except grpc.RpcError as exc:
+            self._close()
+            code = exc.code() if callable(getattr(exc, "code", None)) else grpc.StatusCode.UNKNOWN
+            details = exc.details() if callable(getattr(exc, "details", None)) else str(exc)
+            raise PolicyError(code, f"{details} (the stream is closed and episode {self.episode_id} ended)") from None
+        except StopIteration:
+            self._close()
+            raise PolicyError(
+                grpc.StatusCode.UNAVAILABLE, f"the server closed the stream of episode {self.episode_id}"
+            ) from None
+        result = ActResult.from_proto(response, (time.perf_counter() - t0) * 1e3)
+        self.step += 1
+        return result
+
+    def end(self) -> int:
+        """Close the stream, which ends the episode on the server (idempotent); returns the steps taken."""
+        if not self.ended:
+            self._close()
+        return self.step
+
+    def _close(self) -> None:
+        """Half-close, then wait for the server's status: once this returns, the episode has ended there."""
+        self.ended = True
+        self._requests.put(_END)  # also frees gRPC's request thread after a failure
+        with contextlib.suppress(grpc.RpcError):
+            for _ in self._responses:  # nothing is left to read; this waits for the end of the call
+                pass
+
+    def __enter__(self) -> StreamedEpisode:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.end()
+
+    def __repr__(self) -> str:
+        return f"StreamedEpisode(id={self.episode_id!r}, step={self.step}, ended={self.ended})"
