@@ -5,6 +5,8 @@ Every call carries a deadline (`timeout_s`). Only what is safe is retried, and o
 here, so a retry reopens the same episode; a retried `Act` re-sends the same step, which the server
 answers from its cache without advancing the episode; `EndEpisode` and `GetModelInfo` change nothing
 twice. gRPC channels do not survive a fork: make the client inside the process that uses it.
+`stream_episode` sends an episode's steps on one `StreamEpisode` call instead: cheaper per step, one
+deadline for the episode and no retries (slotvla_client.streamed).
 """
 
 from __future__ import annotations
