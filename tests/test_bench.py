@@ -22,20 +22,23 @@ def checkpoint(tmp_path_factory):
     return out
 
 
-def test_bench_writes_the_documented_json(checkpoint, tmp_path):
+@pytest.mark.parametrize("rpc", ["Act", "StreamEpisode"])
+def test_bench_writes_the_documented_json(checkpoint, tmp_path, rpc):
     from slotvla.cli import main
 
     out = tmp_path / "bench.json"
     argv = ["bench", "--checkpoint", str(checkpoint), "--episodes", "3", "--steps", "4", "--warmup-steps", "1",
-            "--max-delay-ms", "20", "--idle-episodes", "5", "--stream", "--json", str(out)]  # fmt: skip
+            "--max-delay-ms", "20", "--idle-episodes", "5", "--json", str(out)]  # fmt: skip
+    if rpc == "StreamEpisode":
+        argv.append("--stream")
     assert main(argv) == 0
     r = json.loads(out.read_text())
     for key in ("episodes", "steps", "latency_ms", "throughput_steps_per_s", "inprocess_throughput_steps_per_s",
                 "serving_efficiency", "inprocess_latency_ms_p50", "mean_batch_size", "visual_tokens_per_step",
                 "gflops_per_step"):  # fmt: skip
         assert key in r, key
-    # three episodes, each on its own StreamEpisode call, batched together by the server
-    assert (r["episodes"], r["steps"], r["total_steps"], r["rpc"]) == (3, 4, 12, "StreamEpisode")
+    # three episodes (with --stream each on its own StreamEpisode call), batched together by the server
+    assert (r["episodes"], r["steps"], r["total_steps"], r["rpc"]) == (3, 4, 12, rpc)
     assert r["latency_ms"]["p50"] <= r["latency_ms"]["p90"] <= r["latency_ms"]["p99"]
     assert 0 < r["overhead_ms"]["p50"] < r["latency_ms"]["p50"]
     assert 1 <= r["mean_batch_size"] <= 3

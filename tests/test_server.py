@@ -299,9 +299,21 @@ def test_a_refused_streamed_step_names_the_field_and_ends_the_episode(client, st
     with pytest.raises(grpc.RpcError) as gone:
         stub.EndEpisode(pb.EndEpisodeRequest(episode_id=ep.episode_id))
     assert gone.value.code() == grpc.StatusCode.NOT_FOUND
+    with pytest.raises(PolicyError, match="was ended") as after:
+        ep.act(img, prop)
+    assert after.value.code == grpc.StatusCode.FAILED_PRECONDITION
     # the server goes on serving others
     with client.stream_episode(INSTRUCTION, seed=45) as other:
         assert other.act(img, prop).step == 0
+
+
+def test_a_streamed_episode_ended_before_its_first_step_is_ended_on_the_server(client, stub):
+    # a stream names its episode only with its first step; with none, end() must end it by name
+    ep = client.stream_episode(INSTRUCTION, seed=46)
+    assert ep.end() == 0
+    with pytest.raises(grpc.RpcError) as gone:
+        stub.EndEpisode(pb.EndEpisodeRequest(episode_id=ep.episode_id))
+    assert gone.value.code() == grpc.StatusCode.NOT_FOUND
 
 
 def test_a_stream_needs_a_positive_deadline(client):

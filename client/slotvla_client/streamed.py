@@ -1,7 +1,7 @@
 """`StreamedEpisode`: an episode whose steps travel on one `StreamEpisode` call instead of one `Act` each.
 
 A unary `Act` opens a new HTTP/2 stream per step: headers, a deadline, a server task. On one open stream
-a step is one message each way, which on this project's 2-vCPU VM took ~0.5 ms off every step (the
+a step is one message each way, which on this project's 2-vCPU VM took ~0.4 ms off every step (the
 README's serving benchmark, `slotvla bench --stream`). What it gives up:
 
 - one deadline for the whole episode (`deadline_s`), not one per step;
@@ -9,6 +9,8 @@ README's serving benchmark, `slotvla bench --stream`). What it gives up:
   the server refuses (INVALID_ARGUMENT and the like), ends the episode. Open a new one to go on.
 
 Use `Episode` (unary `Act`) where steps must survive a reconnect; use this beside a robot that streams.
+A silent server holds `act` for up to `deadline_s`. One thread per `StreamedEpisode`: its steps are
+ordered messages on one call (the `PolicyClient` under it may be shared).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import queue
 import time
+import weakref
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
@@ -37,6 +40,7 @@ class StreamedEpisode:
     """One live episode on one `StreamEpisode` call: `act` once per control step, then `end` (or `with`)."""
 
     def __init__(self, client: PolicyClient, started: pb.StartEpisodeResponse, deadline_s: float) -> None:
+        self._client = client
         self.episode_id: str = started.episode_id
         self.seed: int = int(started.seed)
         self.model_info: pb.ModelInfo = started.model_info
@@ -48,6 +52,8 @@ class StreamedEpisode:
         self._responses = client._stub.StreamEpisode(
             iter(self._requests.get, _END), timeout=deadline_s, metadata=client._metadata
         )
+        # dropped without end(): the call is cancelled by gRPC, and its request thread must not wait forever
+        weakref.finalize(self, self._requests.put, _END)
 
     def act(
         self,
@@ -80,8 +86,18 @@ class StreamedEpisode:
         except StopIteration:
             self._close()
             raise PolicyError(
-                grpc.StatusCode.UNAVAILABLE, f"the server closed the stream of episode {self.episode_id}"
+                grpc.StatusCode.INTERNAL, f"the server closed the stream of episode {self.episode_id} without an answer"
             ) from None
+        except BaseException:  # e.g. KeyboardInterrupt: an answer may still come, and would be read as the next
+            self._responses.cancel()
+            self._close()
+            raise
+        if response.step != self.step:
+            self._responses.cancel()
+            self._close()
+            raise PolicyError(
+                grpc.StatusCode.INTERNAL, f"the stream answered step {response.step} to step {self.step}; it is closed"
+            )
         result = ActResult.from_proto(response, (time.perf_counter() - t0) * 1e3)
         self.step += 1
         return result
@@ -99,6 +115,11 @@ class StreamedEpisode:
         with contextlib.suppress(grpc.RpcError):
             for _ in self._responses:  # nothing is left to read; this waits for the end of the call
                 pass
+        if self.step == 0:
+            # the server learns which episode a stream carries from its first step: none was answered, so
+            # end the episode by name (a first step that failed may have ended it already)
+            with contextlib.suppress(PolicyError):
+                self._client._call(self._client._stub.EndEpisode, pb.EndEpisodeRequest(episode_id=self.episode_id))
 
     def __enter__(self) -> StreamedEpisode:
         return self

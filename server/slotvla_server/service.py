@@ -172,13 +172,23 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
                     )
                 if not request.episode_id:
                     request.episode_id = episode_id
-                yield await self._guard("StreamEpisode", context, self._act, request)
+                yield await self._guard("StreamEpisode", context, self._stream_act, request)
         finally:
             # The stream owns its episode: when the client closes (or drops) it, the episode ends.
             if episode_id and episode_id in self.store:
                 self.store.end(episode_id)
 
     # -- implementations --------------------------------------------------------------------------------
+
+    async def _stream_act(self, request: pb.ActRequest) -> pb.ActResponse:
+        """A streamed step: as `_act`, but a failure ends the stream's episode before the status goes out
+        (`_guard` sends it), so a client that has the error knows the episode is gone."""
+        try:
+            return await self._act(request)
+        except BaseException:
+            if request.episode_id in self.store:
+                self.store.end(request.episode_id)
+            raise
 
     async def _refuse(self, message: str) -> None:
         raise InvalidArgument(message)
