@@ -24,7 +24,7 @@ import numpy as np
 from ._proto import policy_pb2 as pb
 from ._proto import policy_pb2_grpc as pb_grpc
 from .errors import PolicyError
-from .images import encode_observation
+from .images import act_request
 from .results import ActResult
 from .streamed import StreamedEpisode
 
@@ -87,17 +87,16 @@ class PolicyClient:
             try:
                 return method(request, timeout=self.timeout_s, metadata=self._metadata)
             except grpc.RpcError as exc:
-                code = exc.code() if callable(getattr(exc, "code", None)) else grpc.StatusCode.UNKNOWN
-                details = exc.details() if callable(getattr(exc, "details", None)) else str(exc)
+                code, details = PolicyError.status_of(exc)
                 # After a lost connection the first attempt may still be computing on the server: the
                 # retry then hears "in flight" and waits for that answer, which the next retry replays.
                 retriable = code == grpc.StatusCode.UNAVAILABLE or (
-                    attempt > 0 and code == grpc.StatusCode.FAILED_PRECONDITION and "in flight" in (details or "")
+                    attempt > 0 and code == grpc.StatusCode.FAILED_PRECONDITION and "in flight" in details
                 )
                 if retriable and attempt + 1 < attempts:
                     time.sleep(min(0.05 * 4**attempt, 1.0))
                     continue
-                raise PolicyError(code, details or "") from None
+                raise PolicyError(code, details) from None
         raise AssertionError("unreachable")
 
     # -- public API ---------------------------------------------------------------------------------
@@ -168,12 +167,7 @@ class Episode:
         """Send one step: {camera: upright (H, W, 3) uint8 RGB}, (proprio_dim,) floats -> ActResult."""
         if self.ended:
             raise PolicyError(grpc.StatusCode.FAILED_PRECONDITION, f"episode {self.episode_id} was ended")
-        request = pb.ActRequest(
-            episode_id=self.episode_id,
-            step=self.step,
-            observation=encode_observation(images, proprio, encoding, jpeg_quality),
-            want_explanation=explain,
-        )
+        request = act_request(self.episode_id, self.step, images, proprio, explain, encoding, jpeg_quality)
         t0 = time.perf_counter()
         response = self._client._call(self._client._stub.Act, request)
         result = ActResult.from_proto(response, (time.perf_counter() - t0) * 1e3)

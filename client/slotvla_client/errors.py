@@ -17,5 +17,12 @@ class PolicyError(grpc.RpcError):
         self.code = code
         self.details = details
 
+    @staticmethod
+    def status_of(exc: grpc.RpcError) -> tuple[grpc.StatusCode, str]:
+        """(code, details) of a raw RpcError from a call (UNKNOWN and its text for one that lacks them)."""
+        code = exc.code() if callable(getattr(exc, "code", None)) else grpc.StatusCode.UNKNOWN
+        details = exc.details() if callable(getattr(exc, "details", None)) else str(exc)
+        return code, details or ""
+
     def __reduce__(self):  # keeps it picklable for multiprocessing result queues (no custom state)
         return (type(self), (self.code, self.details))

@@ -48,6 +48,24 @@ def encode_image(camera: str, rgb: np.ndarray, encoding: str = "raw", jpeg_quali
     return pb.Image(camera=camera, encoding=ENCODINGS[encoding], height=height, width=width, data=data)
 
 
+def act_request(
+    episode_id: str,
+    step: int,
+    images: Mapping[str, np.ndarray],
+    proprio,
+    explain: bool = False,
+    encoding: str = "raw",
+    jpeg_quality: int = 95,
+) -> pb.ActRequest:
+    """One step of an episode as sent by `Act` or on a `StreamEpisode` call."""
+    return pb.ActRequest(
+        episode_id=episode_id,
+        step=step,
+        observation=encode_observation(images, proprio, encoding, jpeg_quality),
+        want_explanation=explain,
+    )
+
+
 def encode_observation(
     images: Mapping[str, np.ndarray], proprio, encoding: str = "raw", jpeg_quality: int = 95
 ) -> pb.Observation:

@@ -27,7 +27,7 @@ import numpy as np
 
 from ._proto import policy_pb2 as pb
 from .errors import PolicyError
-from .images import encode_observation
+from .images import act_request
 from .results import ActResult
 
 if TYPE_CHECKING:
@@ -68,20 +68,14 @@ class StreamedEpisode:
         A refused step raises PolicyError and ends the episode (see the module docstring)."""
         if self.ended:
             raise PolicyError(grpc.StatusCode.FAILED_PRECONDITION, f"episode {self.episode_id} was ended")
-        request = pb.ActRequest(
-            episode_id=self.episode_id,
-            step=self.step,
-            observation=encode_observation(images, proprio, encoding, jpeg_quality),
-            want_explanation=explain,
-        )
+        request = act_request(self.episode_id, self.step, images, proprio, explain, encoding, jpeg_quality)
         t0 = time.perf_counter()
         self._requests.put(request)
         try:
             response = next(self._responses)
         except grpc.RpcError as exc:
             self._close()
-            code = exc.code() if callable(getattr(exc, "code", None)) else grpc.StatusCode.UNKNOWN
-            details = exc.details() if callable(getattr(exc, "details", None)) else str(exc)
+            code, details = PolicyError.status_of(exc)
             raise PolicyError(code, f"{details} (the stream is closed and episode {self.episode_id} ended)") from None
         except StopIteration:
             self._close()

@@ -319,17 +319,16 @@ def _interleave(client, policy, obs, steps: int, encoding: str, stream: bool = F
 
 def _floor_pairs(policy, obs, steps: int, encoding: str, floor_call):
     """The in-process / floor pairs of `_interleaved_single`; `floor_call` is the floor's method."""
-    from slotvla_client._proto import policy_pb2 as pb
-    from slotvla_client.images import encode_observation
+    from slotvla_client.images import act_request
 
     from .grpc_floor import request_bytes
 
     imgs, prop = obs[0]
     cams = list(policy.spec.cameras)
-    payloads = []
-    for k in range(len(imgs)):  # the same bytes the policy server gets
-        observation = encode_observation(imgs[k], prop[k], encoding)
-        payloads.append(pb.ActRequest(episode_id="0" * 32, step=k, observation=observation).SerializeToString())
+    # the same bytes the policy server gets
+    payloads = [
+        act_request("0" * 32, k, imgs[k], prop[k], encoding=encoding).SerializeToString() for k in range(len(imgs))
+    ]
     floor_call(request_bytes(0.0, payloads[0]), timeout=60)  # connect before timing
     state = policy.new_episode(INSTRUCTION, 0)
     pairs = []
