@@ -60,3 +60,33 @@ def test_demo_file_layout_and_resume(tmp_path):
     assert demo_file.tries(sample) == demo_file.tries(path)
     with h5py.File(sample, "r") as f, h5py.File(path, "r") as g:
         assert np.array_equal(f["data/demo_0/states"][:], g["data/demo_0/states"][:])
+
+
+@pytest.mark.sim
+def test_sampled_initial_states_are_reproducible_and_never_an_evaluation_state(tmp_path):
+    from slotvla.libero.env import initial_states, make_env, sampled_initial_state, suite_tasks
+
+    task = suite_tasks("libero_object")[0]
+    env = make_env(task, cameras=(), hard_reset=False)
+    try:
+        np.random.seed(7)
+        expected_next = np.random.random()
+        np.random.seed(7)
+        a, b, a_again = (sampled_initial_state(env, i) for i in (1000, 1001, 1000))
+        assert np.random.random() == expected_next  # the caller's generator is left as it was
+        with pytest.raises(ValueError, match="below 1000"):
+            sampled_initial_state(env, 3)
+    finally:
+        env.close()
+    assert np.array_equal(a, a_again) and not np.array_equal(a, b)
+    fixed = initial_states(task)
+    assert a.shape == fixed.shape[1:]
+    assert min(np.abs(a - f).max() for f in fixed) > 1e-3
+
+    job = DemoJob(str(tmp_path), "libero_object", task.task_id, per_task=1, max_tries=2, init_states="sampled")
+    assert run_job(job)["new_demos"] == 1
+    path = demo_file.demo_path(tmp_path, "libero_object", task.name)
+    assert sorted(demo_file.tries(path)) == [1000]
+    with h5py.File(path, "r") as f:
+        assert f["data/demo_0"].attrs["init_index"] == 1000
+    assert success_table(tmp_path)[0]["tried"] == 1  # the first states tried, whatever their indices

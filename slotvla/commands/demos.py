@@ -17,9 +17,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", default="all", help="'all' or table numbers like 1,3-5 (alphabetical order)")
     p.add_argument("--per-task", type=int, default=20, help="successful demos wanted per task")
     p.add_argument("--max-tries", type=int, default=50, help="initial states tried at most per task")
+    p.add_argument(
+        "--init-states",
+        choices=("fixed", "sampled"),
+        default="fixed",
+        help="fixed: the suite's 50 states (the evaluation's too); sampled: fresh placements 1000.. drawn by "
+        "LIBERO's samplers, disjoint from every evaluation trial",
+    )
     p.add_argument("--workers", type=int, default=2, help="worker processes (spawn)")
     p.add_argument("--out", required=True, help="output folder: OUT/SUITE/TASK_demo.hdf5")
-    p.add_argument("--first", type=int, default=20, help="success rate is measured over states 0..FIRST-1")
+    p.add_argument("--first", type=int, default=20, help="success rate is measured over the first FIRST states tried")
     p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="print the summary as one JSON object")
 
 
@@ -34,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
     with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints; stdout is for --json
         jobs = [
-            DemoJob(args.out, suite, t.task_id, args.per_task, args.max_tries)
+            DemoJob(args.out, suite, t.task_id, args.per_task, args.max_tries, args.init_states)
             for suite in args.suite
             for t in parse_task_list(suite, args.tasks)
         ]

@@ -1,9 +1,11 @@
 """Scripted demonstrations for many tasks at once: one spawn worker per task file, resumable.
 
-Each worker owns one task's HDF5 file (no two processes write one file) and tries the suite's
-initial states in order, 0, 1, 2, ..., until it has `per_task` successful demos or runs out of
-states. Every try is recorded, so a re-run skips what is done and the expert's success rate over the
-first initial states can be read back from the files (`success_table`).
+Each worker owns one task's HDF5 file (no two processes write one file) and tries initial states in
+order until it has `per_task` successful demos or runs out of tries: the suite's fixed states 0, 1,
+2, ... (`init_states="fixed"`), or fresh placements 1000, 1001, ... drawn by LIBERO's own samplers
+(`"sampled"`, `slotvla.libero.env.sampled_initial_state`), which no evaluation trial starts from.
+Every try is recorded, so a re-run skips what is done and the expert's success rate over the first
+initial states can be read back from the files (`success_table`).
 """
 
 from __future__ import annotations
@@ -28,20 +30,27 @@ class DemoJob:
     suite: str
     task_id: int
     per_task: int
-    max_tries: int  # initial states tried at most (the suites have 50)
+    max_tries: int  # initial states tried at most (the suites have 50 fixed ones)
+    init_states: str = "fixed"  # "fixed": the suite's states 0..; "sampled": fresh placements 1000..
 
 
 def run_job(job: DemoJob) -> dict:
     """Fill one task's demo file; returns counts for the summary. Runs inside a worker process."""
     from slotvla.data.rollout import run_episode
-    from slotvla.libero.env import initial_states, make_env, suite_tasks
+    from slotvla.libero.env import SAMPLED_INIT_BASE, initial_states, make_env, sampled_initial_state, suite_tasks
     from slotvla.libero.expert import ScriptedExpert, UnsupportedTask
 
     task = suite_tasks(job.suite)[job.task_id]
     path = demo_file.demo_path(job.out, job.suite, task.name)
     done = demo_file.tries(path)
-    states = initial_states(task)
-    todo = [i for i in range(min(job.max_tries, len(states))) if i not in done]
+    if job.init_states == "fixed":
+        states = initial_states(task)
+        candidates = range(min(job.max_tries, len(states)))
+    elif job.init_states == "sampled":
+        candidates = range(SAMPLED_INIT_BASE, SAMPLED_INIT_BASE + job.max_tries)
+    else:
+        raise ValueError(f"init_states is {job.init_states!r}, expected 'fixed' or 'sampled'")
+    todo = [i for i in candidates if i not in done]
     successes = sum(ok for ok, _ in done.values())
     result = {"task": task.name, "suite": job.suite, "new_tries": 0, "new_demos": 0, "seconds": 0.0}
     if successes >= job.per_task or not todo:
@@ -62,7 +71,8 @@ def run_job(job: DemoJob) -> dict:
         if successes >= job.per_task:
             break
         try:
-            episode = run_episode(env, expert, task, states[i], i)
+            state = states[i] if job.init_states == "fixed" else sampled_initial_state(env, i)
+            episode = run_episode(env, expert, task, state, i)
         except UnsupportedTask as e:  # a plan step (e.g. a drawer) the expert cannot script yet
             result["unsupported"] = str(e)
             break
@@ -78,11 +88,12 @@ def run_job(job: DemoJob) -> dict:
 
 
 def success_table(root: str | Path, first: int = 20) -> list[dict]:
-    """Per task file under root: the expert's success over initial states 0..first-1, and demo counts."""
+    """Per task file under root: the expert's success over the first `first` initial states it tried
+    (0..first-1 for fixed states, 1000.. for sampled ones), and demo counts."""
     rows = []
     for path in sorted(Path(root).glob("*/*_demo.hdf5")):
         record = demo_file.tries(path)
-        head = {i: v for i, v in record.items() if i < first}
+        head = {i: record[i] for i in sorted(record)[:first]}
         ok = [v for v in head.values() if v[0]]
         rows.append(
             {

@@ -85,6 +85,28 @@ def initial_states(task: TaskSpec) -> np.ndarray:
     return np.asarray(bench.get_task_init_states(task.task_id))
 
 
+# Initial-state indices from here on are placements drawn by LIBERO's own samplers (seeded with the
+# index), never one of a suite's 50 fixed states, which the evaluation starts from (trial i: state i).
+SAMPLED_INIT_BASE = 1000
+
+
+def sampled_initial_state(env, index: int) -> np.ndarray:
+    """A fresh initial state, shape (state_dim,), drawn as LIBERO drew its fixed ones; same index, same state.
+
+    `env.reset()` places every object with the BDDL regions' samplers and adds the robot's
+    initialisation noise, all from numpy's global generator, which is seeded here and restored after.
+    """
+    if index < SAMPLED_INIT_BASE:
+        raise ValueError(f"sampled initial-state index {index} is below {SAMPLED_INIT_BASE}: those name fixed states")
+    saved = np.random.get_state()
+    np.random.seed(index)
+    try:
+        env.reset()
+        return np.array(env.get_sim_state(), dtype=np.float64)
+    finally:
+        np.random.set_state(saved)
+
+
 def make_env(
     task: TaskSpec,
     cameras: tuple[str, ...] = ("agentview",),
