@@ -178,3 +178,44 @@ def test_comparison_table_of_a_trial_range_is_recomputed_from_the_episode_log(tm
     assert rows[1:] == ["| **Average** | 0.50 |", "| **No. Token** | 20 |", "| Task 1 | 0.00 |", "| Task 2 | 1.00 |"]
     assert main(["eval-table", str(tmp_path / "run"), "--trials", "3:1"]) == 2
     assert "expected A:B" in capsys.readouterr().err
+
+
+def test_main_table_puts_our_variants_beside_the_papers_columns_per_suite(tmp_path, capsys):
+    from slotvla_eval.paper_table import PAPER_MAIN, main_table_markdown
+
+    from slotvla.cli import main
+
+    tasks = [{"task_num": 1, "task": "a", "instruction": "do a"}, {"task_num": 2, "task": "b", "instruction": "do b"}]
+    runs = [{"eval_s": 10.0, "env_steps": 230}]
+
+    def served(suite, variant, successes, gmacs):
+        recs = [_record(t, i, ok) | {"suite": suite} for (t, i), ok in zip([("a", 0), ("a", 1), ("b", 0), ("b", 1)],
+                                                                              successes, strict=True)]
+        policy = {"label": "served", "variant": variant, "gmacs_per_step": gmacs,
+                  "checkpoint_digest": f"sha256:{variant}"}
+        return build_summary(suite, tasks, recs, runs, policy, planned=4)
+
+    goal = [served("libero_goal", "orc", [1, 1, 0, 1], 0.124), served("libero_goal", "dense", [0, 0, 1, 1], 0.252)]
+    obj = [served("libero_object", "oc", [1, 0, 0, 0], 0.089)]
+    text = main_table_markdown(goal + obj)
+    # the paper's order of suites, and of variants within one (dense, OC, ORC), whatever the order given
+    assert text.index("## LIBERO-Goal") < text.index("## LIBERO-Object")
+    goal_rows = [x for x in text.split("## LIBERO-Object")[0].splitlines() if x.startswith("| ")]
+    assert goal_rows[0] == "|  | Dense (ours) | ORC (ours) | OpenVLA (paper) | OC (paper) | ORC (paper) |"
+    assert goal_rows[1] == "| **Average** | 0.50 | 0.75 | 0.77 | 0.77 | 0.86 |"
+    assert goal_rows[3] == "| **GMACs / step** | 0.252 | 0.124 | 2,112 | 561 | 697 |"
+    paper_task2 = [f"{c.tasks[1]:.2f}" for c in PAPER_MAIN["libero_goal"]]
+    assert goal_rows[5] == "| Task 2 | 1.00 | 0.50 | " + " | ".join(paper_task2) + " |"
+    assert "checkpoint sha256:dense" in text and "checkpoint sha256:oc" in text
+    with pytest.raises(ValueError, match="two runs of libero_goal are variant 'orc'"):
+        main_table_markdown([*goal, goal[0]])
+    scripted = build_summary("libero_goal", tasks, [_record("a", 0, True)], runs, {"label": "scripted"}, planned=4)
+    with pytest.raises(ValueError, match="expected a served checkpoint"):
+        main_table_markdown([scripted])
+    for name, s in (("g-orc", goal[0]), ("g-dense", goal[1]), ("o-oc", obj[0])):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(json.dumps(s))
+    folders = [str(tmp_path / n) for n in ("o-oc", "g-orc", "g-dense")]
+    assert main(["eval-table", "--layout", "main", *folders]) == 0
+    assert capsys.readouterr().out == text
+    assert main(["eval-table", "--layout", "main", "--labels", "x", *folders]) == 2

@@ -1,11 +1,14 @@
 """`slotvla eval-table`: the paper's results table with one column per evaluated run.
 
     slotvla eval-table runs/eval-orc runs/eval-oc --labels ORC,OC
+    slotvla eval-table --layout main results/*/        # the paper's main table, one per suite
 
 Reads each folder's `summary.json` (written by `slotvla eval`) and prints one Markdown table:
 Average, No. Token, then Task 1-N in the paper's numbering, and a line per run with its budget.
 `--trials 10:20` tables only trials 10-19 of each run, recomputed from its `episodes.jsonl` (e.g. the
-trials whose initial states no training demo started from).
+trials whose initial states no training demo started from). `--layout main` prints the paper's main
+table instead: one table per suite, our dense / OC / ORC runs beside the paper's figures
+(`slotvla_eval.paper_table`), with tokens and GMACs per step from each run's ModelInfo.
 """
 
 from __future__ import annotations
@@ -22,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", help="results folders of `slotvla eval` (each holds summary.json)")
     p.add_argument("--labels", default=None, help="comma-separated column names (default: each run's policy label)")
     p.add_argument("--trials", default=None, metavar="A:B", help="only trials A..B-1 of each run (default: all)")
+    p.add_argument("--layout", choices=("runs", "main"), default="runs",
+                   help="runs: one column per run (one suite); main: the paper's main table, one per suite, "
+                   "our dense/OC/ORC beside the paper's columns")
 
 
 def parse_trial_range(text: str) -> tuple[int, int]:
@@ -44,6 +50,7 @@ def restrict_to_trials(folder: Path, summary: dict, lo: int, hi: int) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from slotvla_eval.paper_table import main_table_markdown
     from slotvla_eval.summary import comparison_markdown
 
     trials = None
@@ -62,8 +69,12 @@ def run(args: argparse.Namespace) -> int:
         summary = json.loads(path.read_text())
         summaries.append(summary if trials is None else restrict_to_trials(Path(folder), summary, *trials))
     labels = args.labels.split(",") if args.labels else None
+    if args.layout == "main" and labels:
+        print("error: --labels names columns of --layout runs; --layout main labels them by variant", file=sys.stderr)
+        return 2
     try:
-        print(comparison_markdown(summaries, labels), end="")
+        text = main_table_markdown(summaries) if args.layout == "main" else comparison_markdown(summaries, labels)
+        print(text, end="")
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
