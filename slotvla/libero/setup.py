@@ -2,8 +2,21 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
+
+
+class _NoMacroFileNotice(logging.Filter):
+    """Drops robosuite's three-line notice that no private macro file exists.
+
+    A private macro file only overrides robosuite's defaults, and the project relies on the defaults;
+    without this every process that imports robosuite prints the notice.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage()
+        return "private macro file" not in text and "setup_macros.py" not in text
 
 
 def prepare_libero_process(config_dir: str | os.PathLike | None = None) -> None:
@@ -19,3 +32,7 @@ def prepare_libero_process(config_dir: str | os.PathLike | None = None) -> None:
     folder = Path(config_dir or os.environ.get("LIBERO_CONFIG_PATH") or Path.home() / ".cache/slotvla/libero")
     folder.mkdir(parents=True, exist_ok=True)
     os.environ["LIBERO_CONFIG_PATH"] = str(folder)
+    # robosuite logs through this named logger, created on its import: a filter set first stays on it.
+    logger = logging.getLogger("robosuite_logs")
+    if not any(isinstance(f, _NoMacroFileNotice) for f in logger.filters):
+        logger.addFilter(_NoMacroFileNotice())
