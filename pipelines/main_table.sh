@@ -1,0 +1,90 @@
+#!/usr/bin/env bash
+# The paper's main table at CPU scale (docs/main_table.md): for libero_object and libero_goal, 50
+# sampled-state expert demos per task, their LIBERO+ annotations, one stage 1 shared by ORC and OC,
+# ORC / OC / dense with one stage-2 budget, each served and evaluated with 20 trials per task.
+#
+#   bash pipelines/main_table.sh [data|train|eval|table|all]     (default: all)
+#
+# Every step resumes where it stopped and finished steps are skipped, so the script may be killed at
+# any point (`timeout 2h bash pipelines/main_table.sh`, SIGTERM, a reboot) and run again to continue.
+# Paper configuration per suite: 24 slots and 24 relation queries on L-Object, 16 and 16 on L-Goal,
+# 4 kept slots (ORC: 28 and 20 visual tokens; OC: 4).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+WHAT=${1:-all}
+DATA=${DATA:-data/main_table}          # demos/ and libero_plus/ (large: not in git)
+RUNS=${RUNS:-runs/main_table}          # checkpoints and evaluation folders
+SUITES=${SUITES:-"libero_object libero_goal"}
+PER_TASK=${PER_TASK:-50}
+S1_STEPS=${S1_STEPS:-6000}             # stage 1 (shared by ORC and OC)
+S2_STEPS=${S2_STEPS:-8000}             # stage 2 of ORC and OC, and dense's only stage: one budget in frames
+BATCH=${BATCH:-8}
+WINDOW=${WINDOW:-4}
+TRIALS=${TRIALS:-20}
+WORKERS=${WORKERS:-2}
+export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl} LP_NUM_THREADS=1 HF_HUB_OFFLINE=1
+
+slots_of() { case $1 in libero_goal) echo 16 ;; *) echo 24 ;; esac; }
+max_tries_of() { case $1 in libero_goal) echo 90 ;; *) echo 75 ;; esac; }  # libero_goal task 2: 70% expert
+
+# Has the last run of this stage in checkpoint $1 reached its planned steps?
+finished() {
+  python3 - "$1" "$2" <<'PY'
+import json, sys
+from pathlib import Path
+path = Path(sys.argv[1]) / "training.json"
+runs = json.loads(path.read_text()) if path.is_file() else []
+runs = [r for r in (runs if isinstance(runs, list) else runs.get("runs", [])) if r.get("stage") == int(sys.argv[2])]
+sys.exit(0 if runs and runs[-1].get("finished") else 1)
+PY
+}
+
+data() {
+  for suite in $SUITES; do
+    slotvla demos --suite "$suite" --per-task "$PER_TASK" --max-tries "$(max_tries_of "$suite")" \
+      --init-states sampled --workers "$WORKERS" --out "$DATA/demos" --json "$DATA/demos_$suite.json"
+    slotvla annotate --demos "$DATA/demos" --suite "$suite" --out "$DATA/libero_plus" --per-task "$PER_TASK" \
+      --workers "$WORKERS" --json "$DATA/annotate_$suite.json"
+  done
+  slotvla stats "$DATA/libero_plus" --json > "$DATA/libero_plus_stats.json"
+}
+
+train() {
+  for suite in $SUITES; do
+    local n; n=$(slots_of "$suite")
+    local common=(--data "$DATA/libero_plus" --suites "$suite" --batch-size "$BATCH" --window "$WINDOW")
+    finished "$RUNS/$suite/s1" 1 || slotvla train --stage 1 "${common[@]}" --variant orc \
+      --slots "$n" --relation-queries "$n" --kept-slots 4 --steps "$S1_STEPS" --lr 3e-4 --out "$RUNS/$suite/s1"
+    finished "$RUNS/$suite/orc" 2 || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
+      --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/orc"
+    finished "$RUNS/$suite/oc" 2 || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
+      --as-variant oc --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/oc"
+    finished "$RUNS/$suite/dense" 2 || slotvla train --stage 2 "${common[@]}" --variant dense \
+      --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/dense"
+  done
+}
+
+evaluate() {
+  for suite in $SUITES; do
+    for variant in orc oc dense; do
+      python3 -m slotvla.main_job --checkpoint "$RUNS/$suite/$variant" --suite "$suite" --trials "$TRIALS" \
+        --workers "$WORKERS" --out "$RUNS/$suite/eval-$variant"
+    done
+  done
+}
+
+table() {
+  local runs=()
+  for suite in $SUITES; do for variant in dense oc orc; do runs+=("$RUNS/$suite/eval-$variant"); done; done
+  slotvla eval-table --layout main "${runs[@]}"
+}
+
+case $WHAT in
+  data) data ;;
+  train) train ;;
+  eval) evaluate ;;
+  table) table ;;
+  all) data && train && evaluate && table ;;
+  *) echo "usage: $0 [data|train|eval|table|all], got '$WHAT'" >&2; exit 2 ;;
+esac
