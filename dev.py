@@ -11,6 +11,7 @@ import argparse
 import os
 import subprocess
 import sys
+import time
 import venv
 from pathlib import Path
 
@@ -22,6 +23,7 @@ PY = BIN / "python"
 # pip from resolving `torch` to a multi-GB CUDA build.
 TORCH = "torch==2.13.0"
 STAMP = VENV / ".slotvla-installed"
+INSTALL_LOG = VENV / "install.log"
 
 
 def sh(*cmd: str | Path, env: dict[str, str] | None = None) -> None:
@@ -32,6 +34,22 @@ def sh(*cmd: str | Path, env: dict[str, str] | None = None) -> None:
         sys.exit(result.returncode)
 
 
+def install_step(label: str, *cmd: str | Path) -> None:
+    """Run one install command with its output in .venv/install.log; print one line, or the log's end on failure."""
+    start = time.perf_counter()
+    print(f"+ {label} ...", end=" ", flush=True)
+    with INSTALL_LOG.open("a") as log:
+        log.write(f"\n$ {' '.join(str(c) for c in cmd)}\n")
+        log.flush()
+        result = subprocess.run([str(c) for c in cmd], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    if result.returncode != 0:
+        print("failed")
+        print("".join(INSTALL_LOG.read_text().splitlines(keepends=True)[-40:]), file=sys.stderr)
+        print(f"{label} failed (exit {result.returncode}); the whole output is in {INSTALL_LOG}", file=sys.stderr)
+        sys.exit(result.returncode)
+    print(f"done in {time.perf_counter() - start:.0f} s")
+
+
 def ensure_venv() -> None:
     """Create .venv and install torch, then the project with every extra (skipped when up to date)."""
     if not PY.exists():
@@ -39,9 +57,10 @@ def ensure_venv() -> None:
     pyproject = ROOT / "pyproject.toml"
     if STAMP.exists() and STAMP.read_text() == pyproject.read_text():
         return
-    sh(PY, "-m", "pip", "install", "-q", "--upgrade", "pip")
-    sh(PY, "-m", "pip", "install", "-q", TORCH)
-    sh(PY, "-m", "pip", "install", "-q", "-e", ".[dev]")
+    INSTALL_LOG.write_text("")
+    install_step("upgrading pip", PY, "-m", "pip", "install", "--upgrade", "pip")
+    install_step(f"installing {TORCH} (CPU wheel)", PY, "-m", "pip", "install", TORCH)
+    install_step("installing the project with every extra (.[dev])", PY, "-m", "pip", "install", "-e", ".[dev]")
     STAMP.write_text(pyproject.read_text())
 
 

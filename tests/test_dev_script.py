@@ -30,3 +30,15 @@ def test_an_unknown_command_is_refused(dev, capsys):
     with pytest.raises(SystemExit):
         dev.parse(["deploy"])
     assert "invalid choice: 'deploy'" in capsys.readouterr().err
+
+
+def test_an_install_step_prints_one_line_and_keeps_its_output_in_the_log(dev, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(dev, "INSTALL_LOG", tmp_path / "install.log")
+    dev.install_step("saying hello", "python3", "-c", "print('hello from pip')")
+    assert capsys.readouterr().out.startswith("+ saying hello ... done in ")
+    assert "hello from pip" in (tmp_path / "install.log").read_text()
+    with pytest.raises(SystemExit) as failed:
+        dev.install_step("failing", "python3", "-c", "import sys; print('the reason'); sys.exit(3)")
+    assert failed.value.code == 3
+    err = capsys.readouterr().err
+    assert "the reason" in err and "failing failed (exit 3)" in err
