@@ -1,0 +1,87 @@
+"""What one LIBERO camera frame costs to render on this machine, and why.
+
+    python benchmarks/render_cost.py [--suite libero_object] [--task 1] [--size 128] [--frames 30]
+
+Data production (`slotvla annotate`), evaluation and the main job all render 128 px agentview frames
+with MuJoCo through Mesa's llvmpipe, a CPU rasteriser whose vertex stage runs on one thread. Prints
+one JSON object: the visual mesh faces the camera draws, and the CPU milliseconds per frame of an
+RGB + depth render (what a policy's camera costs), of an instance-segmentation render (what
+annotation adds), and of an RGB render with the visual meshes hidden (the scene without them), so
+the share of the meshes in a frame's cost can be read off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def cpu_ms_per_frame(render, frames: int) -> float:
+    """Mean CPU milliseconds of `render()` over `frames` calls after one warm-up call."""
+    render()
+    start = time.process_time()
+    for _ in range(frames):
+        render()
+    return round((time.process_time() - start) / frames * 1000, 2)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--suite", default="libero_object")
+    p.add_argument("--task", type=int, default=1, help="table number (alphabetical order, from 1)")
+    p.add_argument("--size", type=int, default=128, help="image height and width in pixels")
+    p.add_argument("--frames", type=int, default=30, help="timed renders per measurement")
+    args = p.parse_args()
+    if args.frames < 1 or args.size < 1:
+        p.error(f"--frames {args.frames} and --size {args.size} must both be >= 1")
+
+    from slotvla.libero.env import initial_states, make_env, parse_task_list
+    from slotvla.libero.setup import prepare_libero_process
+
+    prepare_libero_process()
+    import mujoco
+
+    task = parse_task_list(args.suite, str(args.task))[0]
+    env = make_env(task, cameras=("agentview",), image_size=args.size, depth=True, segmentation="instance")
+    try:
+        env.reset()
+        env.set_init_state(initial_states(task)[0])
+        sim = env.env.sim
+        model = sim.model._model
+        context = sim._render_context_offscreen  # robosuite's offscreen renderer of this sim
+        shown = [g for g in range(model.ngeom) if context.vopt.geomgroup[model.geom_group[g]]]
+        meshes = [g for g in shown if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH]
+        faces = sum(int(model.mesh_facenum[model.geom_dataid[g]]) for g in meshes)
+        size = args.size
+
+        def rgb_depth():
+            sim.render(size, size, camera_name="agentview", depth=True)
+
+        def segmentation():
+            sim.render(size, size, camera_name="agentview", segmentation=True)
+
+        out = {
+            "suite": task.suite,
+            "task": task.name,
+            "image_size": size,
+            "geoms_drawn": len(shown),
+            "mesh_geoms_drawn": len(meshes),
+            "mesh_faces_drawn": faces,
+            "rgb_depth_cpu_ms": cpu_ms_per_frame(rgb_depth, args.frames),
+            "segmentation_cpu_ms": cpu_ms_per_frame(segmentation, args.frames),
+        }
+        groups = sorted({int(model.geom_group[g]) for g in meshes})
+        saved = [int(context.vopt.geomgroup[g]) for g in groups]
+        for g in groups:
+            context.vopt.geomgroup[g] = 0
+        out["rgb_depth_without_meshes_cpu_ms"] = cpu_ms_per_frame(rgb_depth, args.frames)
+        for g, v in zip(groups, saved, strict=True):
+            context.vopt.geomgroup[g] = v
+    finally:
+        env.close()
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
