@@ -10,6 +10,7 @@ from typing import Any, Literal
 Variant = Literal["orc", "oc", "dense"]
 VARIANTS: tuple[str, ...] = ("orc", "oc", "dense")
 PRESETS: tuple[str, ...] = ("tiny", "paper")
+TOKENIZERS: tuple[str, ...] = ("hashed", "llm")
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,9 @@ class ModelConfig:
     kept_slots: int = 4
     # relation encoder: N_R learnable queries (paper: 16 for L-Goal, 24 otherwise)
     num_relation_queries: int = 24
-    # instruction tokens: an offline hashed word vocabulary (see tokenizer.py)
+    # instruction tokens: "hashed" words (an offline vocabulary of vocab_size ids, see tokenizer.py) or
+    # "llm": the decoder LM's own tokenizer and (frozen) embedding table, from the "llm" base folder
+    tokenizer: Literal["hashed", "llm"] = "hashed"
     vocab_size: int = 4096
     max_language_tokens: int = 48
     # language tokens assumed by FLOP accounting when no instruction is given (see accounting.py)
@@ -80,9 +83,24 @@ class ModelConfig:
     proprio_mean: tuple[float, ...] | None = None
     proprio_std: tuple[float, ...] | None = None
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    # pretrained parts read from local folders, by role ("vision" or "dino" + "siglip", "llm"):
+    # {"path": folder, "digest": "sha256:..."}; checkpoints hold none of their weights (see bases.py)
+    bases: dict[str, dict[str, str]] | None = None
 
     def __post_init__(self) -> None:
         problems = []
+        if self.tokenizer not in TOKENIZERS:
+            problems.append(f"tokenizer is {self.tokenizer!r}, expected one of {', '.join(TOKENIZERS)}")
+        if self.bases is not None:
+            from slotvla.model.bases import check_roles
+
+            problems += check_roles(self.bases)
+            if ({"vision", "dino", "siglip"} & set(self.bases)) and self.encoder.kind != "prismatic":
+                problems.append("bases name vision towers, so encoder.kind must be 'prismatic'")
+            if "llm" in self.bases and self.decoder.backend != "hf":
+                problems.append("bases name an 'llm' folder, so decoder.backend must be 'hf'")
+        if self.tokenizer == "llm" and not (self.bases and "llm" in self.bases):
+            problems.append("tokenizer 'llm' reads the LM's tokenizer folder: bases needs an 'llm' entry")
         if self.variant not in VARIANTS:
             problems.append(f"variant is {self.variant!r}, expected one of {', '.join(VARIANTS)}")
         if not self.cameras:
@@ -223,3 +241,43 @@ def preset_config(variant: str, preset: str = "tiny", **overrides: Any) -> Model
     else:
         raise ValueError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
     return base.replace(**overrides) if overrides else base
+
+
+def with_bases(
+    cfg: ModelConfig,
+    *,
+    vision: str | None = None,
+    dino: str | None = None,
+    siglip: str | None = None,
+    llm: str | None = None,
+) -> ModelConfig:
+    """cfg on pretrained local folders, each pinned now by its content digest: the towers' shapes,
+    image size and grid from the vision folder(s), the decoder width and tokenizer from the LM's."""
+    from slotvla.model.bases import BaseModelError, pin, read_config, tower_configs
+
+    bases = pin({"vision": vision, "dino": dino, "siglip": siglip, "llm": llm})
+    if not bases:
+        return cfg
+    changes: dict[str, Any] = {"bases": bases}
+    if {"vision", "dino", "siglip"} & set(bases):
+        if not ("vision" in bases or {"dino", "siglip"} <= set(bases)):
+            raise BaseModelError("give a fused --vision folder, or both --dino and --siglip")
+        d, s = tower_configs(bases)
+        # SigLIP has fixed position embeddings for its own size; DINOv2 interpolates to any size
+        size, patch = s.get("image_size"), s.get("patch_size")
+        if not size or not patch or size % patch or d.get("patch_size") != patch:
+            raise BaseModelError(
+                f"vision towers: SigLIP is {size} px with patch {patch}, DINOv2 has patch {d.get('patch_size')}; "
+                "expected one patch size that divides SigLIP's image_size (OpenVLA: 224 px, patch 14)"
+            )
+        changes["image_size"] = size
+        changes["encoder"] = EncoderConfig(kind="prismatic", grid=size // patch, dino_config=d, siglip_config=s)
+    if "llm" in bases:
+        hidden = read_config(bases["llm"]["path"]).get("hidden_size")
+        if not isinstance(hidden, int):
+            raise BaseModelError(f"base folder {bases['llm']['path']}: config.json has no integer hidden_size")
+        changes["decoder"] = dataclasses.replace(
+            cfg.decoder, backend="hf", d_model=hidden, hf_path=None, hf_config=None
+        )
+        changes["tokenizer"] = "llm"
+    return cfg.replace(**changes)

@@ -66,31 +66,55 @@ class ConvStem(nn.Module):
 class PrismaticTowers(nn.Module):
     """OpenVLA's fused vision backbone: DINOv2 and SigLIP patch features concatenated, then projected.
 
-    Built from transformers configs (the paper preset builds it on the meta device to count FLOPs).
+    Pretrained from the "vision" (fused) or "dino" + "siglip" folders of `cfg.bases` (see bases.py),
+    else built from the configs with random weights (the paper preset on the meta device, to count
+    FLOPs). The towers are frozen bases: only `proj` and what follows it learn.
     """
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, base_dtype: torch.dtype | None = None):
         super().__init__()
         from transformers import Dinov2Config, Dinov2Model, SiglipVisionConfig, SiglipVisionModel
 
-        self.dino = Dinov2Model(Dinov2Config(**cfg.encoder.dino_config))
-        self.siglip = SiglipVisionModel(SiglipVisionConfig(**cfg.encoder.siglip_config))
-        width = cfg.encoder.dino_config["hidden_size"] + cfg.encoder.siglip_config["hidden_size"]
+        bases = cfg.bases or {}
+        if {"vision", "dino", "siglip"} & set(bases):
+            from slotvla.model.bases import load_towers
+
+            self.dino, self.siglip = load_towers(bases, base_dtype)
+        else:
+            self.dino = Dinov2Model(Dinov2Config(**cfg.encoder.dino_config))
+            self.siglip = SiglipVisionModel(SiglipVisionConfig(**cfg.encoder.siglip_config))
+            if base_dtype is not None:
+                self.dino, self.siglip = self.dino.to(base_dtype), self.siglip.to(base_dtype)
+        sig = self.siglip.config
+        if sig.image_size != cfg.image_size or sig.image_size // sig.patch_size != cfg.encoder.grid:
+            raise ValueError(
+                f"prismatic encoder: SigLIP is {sig.image_size} px with patch {sig.patch_size}, the config expects "
+                f"{cfg.image_size} px on a {cfg.encoder.grid} x {cfg.encoder.grid} grid"
+            )
+        self.dino.requires_grad_(False)
+        self.siglip.requires_grad_(False)
+        width = self.dino.config.hidden_size + sig.hidden_size
         self.proj = nn.Linear(width, cfg.d_model)
 
+    def towers(self) -> list[nn.Module]:
+        """The frozen pretrained towers (kept in eval mode while training)."""
+        return [self.dino, self.siglip]
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.to(self.siglip.dtype)  # the towers may be bf16 (GPU) while the images are float32
         dino = self.dino(pixel_values=x).last_hidden_state[:, 1:]  # drop CLS: (B, N, 1024)
         sig = self.siglip(pixel_values=x).last_hidden_state  # (B, N, 1152)
-        return self.proj(torch.cat([dino, sig], dim=-1))  # (B, N, d)
+        feat = torch.cat([dino, sig], dim=-1)
+        return self.proj(feat.to(self.proj.weight.dtype))  # (B, N, d)
 
 
 class VisualEncoder(nn.Module):
     """(B, n_cameras, 3, H, W) float in [0, 1] -> V_t (B, n_cameras * grid^2, d)."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, base_dtype: torch.dtype | None = None):
         super().__init__()
         self.cfg = cfg
-        self.backbone = ConvStem(cfg) if cfg.encoder.kind == "conv" else PrismaticTowers(cfg)
+        self.backbone = ConvStem(cfg) if cfg.encoder.kind == "conv" else PrismaticTowers(cfg, base_dtype)
         self.register_buffer("pos", sincos_2d(cfg.encoder.grid, cfg.d_model), persistent=False)
         self.camera_embed = nn.Parameter(torch.zeros(len(cfg.cameras), cfg.d_model))
         self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)

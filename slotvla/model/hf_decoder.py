@@ -1,7 +1,9 @@
 """A decoder backbone backed by a Hugging Face causal LM with LoRA adapters (the paper's AD_LoRA).
 
-Loaded from a local folder only (`local_files_only=True`): this project never fetches weights. The LM
-reads input embeddings; its vocabulary head is not used, the action head of `ActionDecoder` is.
+Loaded from a local folder only (`local_files_only=True`): this project never fetches weights. The
+folder is the "llm" base of the config (a frozen base: its weights stay out of checkpoints, only the
+LoRA adapters are trained and saved), or the older `hf_path` (whose weights a checkpoint copies). The
+LM reads input embeddings; its vocabulary head is not used, the action head of `ActionDecoder` is.
 """
 
 from __future__ import annotations
@@ -17,17 +19,22 @@ from slotvla.model.config import DecoderConfig
 class HFDecoder(nn.Module):
     """Same call signature as `NativeDecoder`: (embeds, valid, positions, cache) -> (hidden, cache)."""
 
-    def __init__(self, cfg: DecoderConfig):
+    def __init__(self, cfg: DecoderConfig, base_path: str | None = None, base_dtype: torch.dtype | None = None):
+        """base_path: the "llm" base folder (wins over cfg.hf_path); base_dtype: the LM's weights' dtype."""
         super().__init__()
         from transformers import AutoConfig, AutoModelForCausalLM
 
-        if cfg.hf_path:
-            lm = AutoModelForCausalLM.from_pretrained(cfg.hf_path, local_files_only=True)
+        folder = base_path or cfg.hf_path
+        if folder:
+            kw = {"dtype": base_dtype} if base_dtype is not None else {}
+            lm = AutoModelForCausalLM.from_pretrained(folder, local_files_only=True, **kw)
         elif cfg.hf_config:
             raw = dict(cfg.hf_config)
             lm = AutoModelForCausalLM.from_config(AutoConfig.for_model(raw.pop("model_type"), **raw))
+            if base_dtype is not None:
+                lm = lm.to(base_dtype)
         else:
-            raise ValueError("decoder backend 'hf' needs hf_path (a local model folder) or hf_config")
+            raise ValueError("decoder backend 'hf' needs an 'llm' base folder, hf_path (a local folder) or hf_config")
         if lm.config.hidden_size != cfg.d_model:
             raise ValueError(f"decoder d_model is {cfg.d_model} but the LM's hidden_size is {lm.config.hidden_size}")
         if cfg.lora_rank > 0:
@@ -37,6 +44,10 @@ class HFDecoder(nn.Module):
             lm = get_peft_model(lm, lora)
         self.lm = lm
         self.lora = cfg.lora_rank > 0
+
+    def token_embeddings(self) -> nn.Embedding:
+        """The LM's own input embedding table (the instruction's embeddings in the paper preset)."""
+        return self.lm.get_input_embeddings()
 
     @property
     def body(self) -> nn.Module:

@@ -7,6 +7,9 @@
     [S_t; R_t; P; o_t] -> ActionDecoder -> 7 action tokens of 256 bins
 
 Variant `oc` drops R_t; variant `dense` feeds all of V_t and has no slots (the OpenVLA-style baseline).
+
+Pretrained bases (DINOv2 + SigLIP towers, the Llama decoder; `cfg.bases`) are frozen: no stage trains
+them (the LM learns through its LoRA adapters) and checkpoints leave their weights out.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from slotvla.model.relation_encoder import RelationEncoder
 from slotvla.model.slot_attention import SlotAttention
 from slotvla.model.slot_filter import TaskAwareSlotFilter, gather_slots
 from slotvla.model.slot_heads import SlotHeads, SlotPredictions
+from slotvla.model.tokenizer import InstructionTokenizer, LMTokenizer, build_tokenizer
 
 # token types, added to the decoder inputs so that it can tell the segments apart
 _OBJECT, _RELATION, _DENSE, _LANGUAGE, _PROPRIO = range(5)
@@ -45,12 +49,22 @@ class Perception:
 class SlotVLA(nn.Module):
     """The whole policy network; `SlotVLAPolicy` (slotvla.policy) wraps it for serving."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, base_dtype: torch.dtype | None = None):
+        """base_dtype: dtype of the pretrained towers and LM (bfloat16 on a GPU); trained parts stay float32."""
         super().__init__()
         self.cfg = cfg
         d = cfg.d_model
-        self.encoder = VisualEncoder(cfg)
-        self.language = nn.Embedding(cfg.vocab_size, d)
+        bases = cfg.bases or {}
+        if bases:
+            from slotvla.model.bases import verify
+
+            verify(bases)  # the folders are the ones pinned in the config, before anything is read from them
+        self.encoder = VisualEncoder(cfg, base_dtype)
+        if cfg.tokenizer == "llm":
+            # P from the LM's own embedding table (frozen, read from the decoder, not copied) projected to d
+            self.language: nn.Module = nn.Linear(cfg.decoder.d_model, d)
+        else:
+            self.language = nn.Embedding(cfg.vocab_size, d)
         self.language_pos = nn.Embedding(cfg.max_language_tokens, d)
         if cfg.variant != "dense":
             self.slot_attention = SlotAttention(cfg.num_slots, d, cfg.slot_iters, cfg.slot_mlp_hidden)
@@ -69,12 +83,61 @@ class SlotVLA(nn.Module):
         else:
             from slotvla.model.hf_decoder import HFDecoder
 
-            backbone = HFDecoder(cfg.decoder)
+            llm = bases.get("llm")
+            backbone = HFDecoder(cfg.decoder, llm["path"] if llm else None, base_dtype)
         self.decoder = ActionDecoder(backbone, dd, cfg.action_dim, cfg.action_bins)
+        for p in self.base_parameters():
+            p.requires_grad_(False)
+        self._tokenizer: InstructionTokenizer | LMTokenizer | None = None
+
+    @property
+    def tokenizer(self) -> InstructionTokenizer | LMTokenizer:
+        """The config's instruction tokenizer, built on first use (the LM's is read from its folder)."""
+        if self._tokenizer is None:
+            self._tokenizer = build_tokenizer(self.cfg)
+        return self._tokenizer
+
+    # --- pretrained bases ----------------------------------------------------------------------------
+    def base_modules(self) -> list[nn.Module]:
+        """The pretrained parts no stage trains: the vision towers, and the LM when it has LoRA adapters."""
+        mods: list[nn.Module] = []
+        if self.cfg.encoder.kind == "prismatic":
+            mods += self.encoder.backbone.towers()
+        if self.cfg.decoder.backend == "hf" and self.cfg.decoder.lora_rank > 0:
+            mods.append(self.decoder.backbone.lm)
+        return mods
+
+    def base_parameters(self) -> list[nn.Parameter]:
+        """Parameters of `base_modules`, the LoRA adapters excepted."""
+        return [p for m in self.base_modules() for n, p in m.named_parameters() if "lora_" not in n]
+
+    def base_state_keys(self) -> set[str]:
+        """state_dict keys read from base folders, which a checkpoint does not copy (empty without bases)."""
+        bases = self.cfg.bases or {}
+        prefixes: list[str] = []
+        if {"vision", "dino", "siglip"} & set(bases):
+            prefixes += ["encoder.backbone.dino.", "encoder.backbone.siglip."]
+        if "llm" in bases:
+            prefixes.append("decoder.backbone.lm.")
+        if not prefixes:
+            return set()
+        return {k for k in self.state_dict() if k.startswith(tuple(prefixes)) and "lora_" not in k}
+
+    def train(self, mode: bool = True) -> SlotVLA:
+        """As nn.Module.train, but the frozen towers stay in eval mode (no dropout in what never learns)."""
+        super().train(mode)
+        if self.cfg.encoder.kind == "prismatic":
+            for m in self.encoder.backbone.towers():
+                m.eval()
+        return self
 
     # --- stage 1 side ------------------------------------------------------------------------------
     def encode_language(self, ids: torch.Tensor) -> torch.Tensor:
         """Instruction token ids (B, M) -> P (B, M, d); computed once per episode."""
+        if self.cfg.tokenizer == "llm":
+            table = self.decoder.backbone.token_embeddings()
+            tokens = table(ids)  # (B, M, D_lm), the LM's frozen embeddings
+            return self.language(tokens.to(self.language.weight.dtype)) + self.language_pos.weight[: ids.shape[1]]
         return self.language(ids) + self.language_pos.weight[: ids.shape[1]]
 
     def initial_slots(self, noise: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,6 @@ import torch
 from torch import Tensor
 
 from slotvla.model.slotvla import Perception, SlotVLA
-from slotvla.model.tokenizer import InstructionTokenizer
 
 
 @dataclass
@@ -26,9 +25,8 @@ class EncodedInstructions:
 
 
 def encode_instructions(model: SlotVLA, instructions: list[str], device: torch.device) -> EncodedInstructions:
-    """Tokenize with the model's offline tokenizer and embed: the policy's `new_episode` does the same."""
-    cfg = model.cfg
-    ids, valid = InstructionTokenizer(cfg.vocab_size, cfg.max_language_tokens).batch(instructions)
+    """Tokenize with the model's tokenizer and embed: the policy's `new_episode` does the same."""
+    ids, valid = model.tokenizer.batch(instructions)
     ids, valid = ids.to(device), valid.to(device)
     return EncodedInstructions(model.encode_language(ids), valid)
 
