@@ -2,6 +2,10 @@
 
 Never pickle: weights are safetensors, the config is JSON. Loading checks the config against the
 weights tensor by tensor and names the first problems it finds.
+
+A model on pretrained bases (config.json "bases": DINOv2 + SigLIP, Llama) saves only what it trained:
+slot modules, relation encoder, projections, action head and LoRA adapters. The bases are named in
+config.json by folder and content digest, and loading refuses a folder that is missing or differs.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from slotvla.model.bases import BaseModelError
 from slotvla.model.config import ModelConfig
 from slotvla.model.slotvla import SlotVLA
 
@@ -45,10 +50,13 @@ def default_card(cfg: ModelConfig) -> str:
 
 
 def save_checkpoint(model: SlotVLA, out_dir: str | Path, card: str | None = None) -> Path:
-    """Write config.json, model.safetensors and README.md into out_dir (created if needed)."""
+    """Write config.json, model.safetensors and README.md into out_dir (created if needed).
+
+    The weights of the config's bases are left out: config.json names their folders and digests."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    base = model.base_state_keys()
+    state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items() if k not in base}
     tmp = out / (WEIGHTS_FILE + ".tmp")
     save_file(state, str(tmp), metadata={"format": "pt", "variant": model.cfg.variant})
     tmp.replace(out / WEIGHTS_FILE)  # atomic: a crash never leaves a half-written weights file
@@ -72,8 +80,11 @@ def load_config(ckpt_dir: str | Path) -> ModelConfig:
         raise CheckpointError(f"checkpoint {ckpt_dir}: {e}") from None
 
 
-def load_checkpoint(ckpt_dir: str | Path, device: str | torch.device = "cpu") -> SlotVLA:
-    """Rebuild the model from config.json and fill it from model.safetensors, checking every tensor."""
+def load_checkpoint(
+    ckpt_dir: str | Path, device: str | torch.device = "cpu", base_dtype: torch.dtype | None = None
+) -> SlotVLA:
+    """Rebuild the model from config.json (reading its bases from their folders, in `base_dtype`) and
+    fill it from model.safetensors, checking every tensor."""
     ckpt = Path(ckpt_dir)
     if not ckpt.is_dir():
         raise CheckpointError(f"checkpoint {ckpt} is not a directory")
@@ -88,8 +99,12 @@ def load_checkpoint(ckpt_dir: str | Path, device: str | torch.device = "cpu") ->
         raise CheckpointError(
             f"checkpoint {ckpt}: {WEIGHTS_FILE} ({size} bytes) is truncated or corrupt: {e}"
         ) from None
-    model = SlotVLA(cfg)
-    expected = model.state_dict()
+    try:
+        model = SlotVLA(cfg, base_dtype)
+    except BaseModelError as e:
+        raise CheckpointError(f"checkpoint {ckpt}: {e}") from None
+    base = model.base_state_keys()
+    expected = {k: v for k, v in model.state_dict().items() if k not in base}
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
     wrong = [
@@ -106,5 +121,6 @@ def load_checkpoint(ckpt_dir: str | Path, device: str | torch.device = "cpu") ->
         if unexpected:
             parts.append(f"{len(unexpected)} tensors not in the config's model (first: {', '.join(unexpected[:3])})")
         raise CheckpointError(f"checkpoint {ckpt}: config.json does not match {WEIGHTS_FILE}: " + "; ".join(parts))
-    model.load_state_dict(state, strict=True)
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    assert not unexpected and set(missing) <= base, (missing, unexpected)  # checked above, key by key
     return model.to(device).eval()

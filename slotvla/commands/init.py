@@ -17,6 +17,16 @@ def add_model_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-filter", action="store_true", help="pass every slot downstream (filter ablation)")
     p.add_argument("--no-carryover", action="store_true", help="fresh slots every step (temporal ablation)")
     p.add_argument("--seed", type=int, default=0, help="seed of the weight initialisation")
+    bases = p.add_argument_group("pretrained bases (local folders, see docs/paper_scale.md)")
+    bases.add_argument("--vision", default=None, help="fused Prismatic folder holding DINOv2 and SigLIP")
+    bases.add_argument("--dino", default=None, help="transformers DINOv2 folder (with --siglip)")
+    bases.add_argument("--siglip", default=None, help="transformers SigLIP (vision) folder (with --dino)")
+    bases.add_argument("--llm", default=None, help="transformers causal LM folder with its tokenizer (Llama-2)")
+
+
+def bases_from(args: argparse.Namespace) -> dict[str, str]:
+    """{role: folder} of the base flags given."""
+    return {role: getattr(args, role) for role in ("vision", "dino", "siglip", "llm") if getattr(args, role)}
 
 
 def overrides_from(args: argparse.Namespace) -> dict:
@@ -43,13 +53,17 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from slotvla.checkpoint import save_checkpoint
-    from slotvla.model.config import preset_config
+    from slotvla.model.config import preset_config, with_bases
     from slotvla.model.slotvla import SlotVLA
 
-    if args.preset == "paper":
-        raise SystemExit("slotvla init: the paper preset is a 7B-class model; use `slotvla info --preset paper`")
+    bases = bases_from(args)
+    if args.preset == "paper" and "llm" not in bases:
+        raise SystemExit(
+            "slotvla init: the paper preset with random weights is a 7B-class model; give its pretrained "
+            "folders (--llm and --vision or --dino/--siglip), or use `slotvla info --preset paper`"
+        )
     torch.manual_seed(args.seed)
-    model = SlotVLA(preset_config(args.variant, args.preset, **overrides_from(args)))
+    model = SlotVLA(with_bases(preset_config(args.variant, args.preset, **overrides_from(args)), **bases))
     out = save_checkpoint(model, args.out)
     n = sum(p.numel() for p in model.parameters())
     print(f"wrote {out} ({args.variant}, {args.preset}, {n:,} parameters)")

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     import shlex
     import sys
 
-    from slotvla.commands.init import overrides_from
+    from slotvla.commands.init import bases_from, overrides_from
     from slotvla.train.run import TrainRequest, run_training
 
     overrides = overrides_from(args)
@@ -81,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         variant=args.variant,
         preset=args.preset,
         overrides=overrides,
+        bases=bases_from(args),
         suites=tuple(args.suites.split(",")) if args.suites else None,
         split=args.split,
         window=args.window,

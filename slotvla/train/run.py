@@ -28,6 +28,8 @@ class TrainRequest:
     variant: str = "orc"
     preset: str = "tiny"
     overrides: dict[str, Any] = field(default_factory=dict)  # ModelConfig fields (ablation flags)
+    # pretrained local folders by role ("vision" or "dino" + "siglip", "llm"), used when there is no --init
+    bases: dict[str, str] = field(default_factory=dict)
     suites: tuple[str, ...] | None = None
     split: str = "train"  # episodes trained on ("all" for tiny datasets whose hash split is lopsided)
     window: int = 4
@@ -52,10 +54,11 @@ class TrainRequest:
     command: str | None = None  # recorded in the model card; defaults to this process's argv
 
 
-def build_model(req: TrainRequest) -> SlotVLA:
-    """The model to train: --init's checkpoint (with ablation overrides applied) or a fresh preset."""
+def build_model(req: TrainRequest, base_dtype: torch.dtype | None = None) -> SlotVLA:
+    """The model to train: --init's checkpoint (with ablation overrides applied) or a fresh preset,
+    on the pretrained folders of req.bases; the bases' weights are loaded in `base_dtype`."""
     from slotvla.checkpoint import load_checkpoint
-    from slotvla.model.config import preset_config
+    from slotvla.model.config import preset_config, with_bases
 
     torch.manual_seed(req.seed)
     if req.init is None:
@@ -63,8 +66,11 @@ def build_model(req: TrainRequest) -> SlotVLA:
             raise ValueError(
                 "stage 2 freezes the stage-1 encoder, so it needs --init CKPT written by `slotvla train --stage 1`"
             )
-        return SlotVLA(preset_config(req.variant, req.preset, **req.overrides))
-    model = load_checkpoint(req.init)
+        cfg = with_bases(preset_config(req.variant, req.preset, **req.overrides), **req.bases)
+        return SlotVLA(cfg, base_dtype)
+    if req.bases:
+        raise ValueError("--init's checkpoint names its own base folders; drop --vision/--dino/--siglip/--llm")
+    model = load_checkpoint(req.init, base_dtype=base_dtype)
     if not req.overrides:
         return model
     cfg = model.cfg.replace(**req.overrides)
@@ -72,7 +78,7 @@ def build_model(req: TrainRequest) -> SlotVLA:
         return model
     # e.g. stage 2 with --kept-slots 8 on a stage-1 checkpoint trained with 4: the stage-1 weights do
     # not depend on such settings, so every tensor whose name and shape still fit is carried over.
-    fresh = SlotVLA(cfg)
+    fresh = SlotVLA(cfg, base_dtype)
     old = model.state_dict()
     state = fresh.state_dict()
     for k, v in state.items():
@@ -166,7 +172,9 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
     elif req.threads:
         torch.set_num_threads(req.threads)
     out = Path(req.out)
-    model = build_model(req)
+    # frozen pretrained towers and LM in bf16 on a GPU (they run under bf16 autocast there anyway)
+    base_dtype = torch.bfloat16 if runtime.device.type == "cuda" and req.amp else None
+    model = build_model(req, base_dtype)
     train_set = _dataset(req, req.split)
     collate = _collate()
     cfg = TrainConfig(

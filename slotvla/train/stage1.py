@@ -1,9 +1,11 @@
 """Stage 1: supervise the task-aware object-centric encoder with L_slot-enc (paper eq. L_slot-enc).
 
 Trained: the visual encoder, the language embedding, slot attention, the slot heads and the task-aware
-filter (`SlotVLA.stage1_modules`). Every frame of a window is matched to its objects by the Hungarian
-matcher; box, objectness, mask and relevance losses are averaged over the window's frames, and the
-tracking loss contrasts slots across its nearby frames.
+filter (`SlotVLA.stage1_modules`), less the pretrained towers (`SlotVLA.base_parameters`), which stay
+frozen: with DINOv2 + SigLIP, stage 1 trains the projection after them and everything downstream.
+Every frame of a window is matched to its objects by the Hungarian matcher; box, objectness, mask and
+relevance losses are averaged over the window's frames, and the tracking loss contrasts slots across
+its nearby frames.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ def stage1_parameters(model: SlotVLA) -> list[nn.Parameter]:
     """The parameters stage 1 trains (and stage 2 then freezes)."""
     if model.cfg.variant == "dense":
         raise ValueError("variant 'dense' has no slots: it has no stage 1; train it with --stage 2")
-    return [p for m in model.stage1_modules() for p in m.parameters()]
+    frozen = {id(p) for p in model.base_parameters()}
+    return [p for m in model.stage1_modules() for p in m.parameters() if id(p) not in frozen]
 
 
 def episode_groups(keys: list[str], device: torch.device) -> Tensor:

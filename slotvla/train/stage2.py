@@ -22,8 +22,10 @@ def frozen_modules(model: SlotVLA) -> list[nn.Module]:
 
 
 def stage2_parameters(model: SlotVLA) -> list[nn.Parameter]:
-    """Everything outside the stage-1 modules: relation encoder, projections, the action decoder."""
+    """Everything outside the stage-1 modules and the pretrained bases: relation encoder, projections,
+    the action decoder (of an LM decoder: its LoRA adapters and the action embedding and head)."""
     frozen = {id(p) for m in frozen_modules(model) for p in m.parameters()}
+    frozen |= {id(p) for p in model.base_parameters()}
     return [p for p in model.parameters() if id(p) not in frozen]
 
 

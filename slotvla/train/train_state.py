@@ -3,7 +3,8 @@
 Layout of a state directory (written atomically: a new copy is renamed over the old one, so a run
 killed mid-save resumes from the previous save):
 
-    model.safetensors      the model's parameters and buffers
+    model.safetensors      the model's parameters and buffers (less the weights of its pretrained bases,
+                           which the model reads from their folders: see slotvla/model/bases.py)
     optimizer.safetensors  every tensor of optimizer.state_dict()["state"], keyed "<param>.<name>"
     rng.safetensors        torch CPU (and CUDA) generator states
     state.json             step, param_groups, the non-tensor optimizer entries, Python/NumPy RNG
@@ -86,6 +87,12 @@ def _rng_from_files(tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> N
     random.setstate((p[0], tuple(p[1]), p[2]))
 
 
+def _base_keys(model: torch.nn.Module) -> set[str]:
+    """state_dict keys of a SlotVLA's pretrained bases (read from folders, never saved); else empty."""
+    keys = getattr(model, "base_state_keys", None)
+    return keys() if callable(keys) else set()
+
+
 def save_train_state(
     directory: str | Path,
     model: torch.nn.Module,
@@ -99,7 +106,12 @@ def save_train_state(
     old = directory.with_name(directory.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    save_model(model, str(tmp / "model.safetensors"))
+    base = _base_keys(model)
+    if base:
+        state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items() if k not in base}
+        save_file(state, str(tmp / "model.safetensors"))
+    else:
+        save_model(model, str(tmp / "model.safetensors"))
     opt_tensors, opt_meta = _optimizer_to_files(optimizer)
     save_file(opt_tensors, str(tmp / "optimizer.safetensors"))
     rng_tensors, rng_meta = _rng_to_files()
@@ -135,6 +147,7 @@ def load_train_state(
         raise FileNotFoundError(f"no complete training state in {directory} (expected {', '.join(STATE_FILES)})")
     state = json.loads((found / "state.json").read_text())
     missing, unexpected = load_model(model, str(found / "model.safetensors"), strict=False, device=str(device))
+    missing = set(missing) - _base_keys(model)
     if missing or unexpected:
         raise ValueError(
             f"training state {found} does not fit the model: missing {sorted(missing)[:5]}, "
