@@ -67,6 +67,9 @@ def model_report(model: SlotVLA, device: torch.device | str = "cpu") -> dict[str
         "gflops_per_step": round(flops / 1e9, 6),
         "flops_counting": "FlopCounterMode: 2 FLOPs per multiply-accumulate; gmacs = gflops / 2",
         "device": str(device),
+        "tokenizer": cfg.tokenizer,
+        # pretrained folders the model reads and a checkpoint of it does not contain
+        "bases": {role: dict(entry) for role, entry in sorted((cfg.bases or {}).items())},
     }
 
 

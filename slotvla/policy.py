@@ -7,6 +7,7 @@ lost on the wire can be recomputed or replayed without having advanced anything.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -16,7 +17,6 @@ import torch
 from slotvla.actions import ActionCodec
 from slotvla.model.config import ModelConfig
 from slotvla.model.slotvla import Perception, SlotVLA
-from slotvla.model.tokenizer import InstructionTokenizer
 
 
 @dataclass(frozen=True)
@@ -40,6 +40,9 @@ class PolicySpec:
     gflops_per_step: float
     params: int
     checkpoint_digest: str
+    # pretrained bases the checkpoint was trained on: (role, folder, content digest); () for none
+    bases: tuple[tuple[str, str, str], ...] = ()
+    compute_dtype: str = "float32"  # "bfloat16" where the towers and the LM run in bf16 (GPU)
 
 
 @dataclass(frozen=True)
@@ -104,20 +107,28 @@ class SlotVLAPolicy:
     """A SlotVLA model ready to serve: input checks, per-episode state, batched greedy steps."""
 
     def __init__(
-        self, model: SlotVLA, device: str | torch.device = "cpu", digest: str = "", flush_denormal: bool = True
+        self,
+        model: SlotVLA,
+        device: str | torch.device = "cpu",
+        digest: str = "",
+        flush_denormal: bool = True,
+        compute_dtype: torch.dtype = torch.float32,
     ):
-        """`flush_denormal`: on a CPU, compute denormal floats as zero during steps (see `step`)."""
+        """`flush_denormal`: on a CPU, compute denormal floats as zero during steps (see `step`).
+        `compute_dtype` bfloat16: steps run under bf16 autocast (the towers and LM were loaded in bf16)."""
         self.model = model.to(device).eval()
         self.flush_denormal = flush_denormal
         self.cfg: ModelConfig = model.cfg
         self.device = torch.device(device)
-        self.tokenizer = InstructionTokenizer(self.cfg.vocab_size, self.cfg.max_language_tokens)
+        self.compute_dtype = compute_dtype
+        self.tokenizer = model.tokenizer
         self.codec = ActionCodec(self.cfg.action_q01, self.cfg.action_q99, self.cfg.action_bins)
         from slotvla.accounting import measure_step_flops
         from slotvla.libero.proprio import PROPRIO_MEANING
         from slotvla.libero.protocol import ACTION_MEANING
 
-        flops = measure_step_flops(model, self.device)
+        with self._autocast():
+            flops = measure_step_flops(model, self.device)
         self.spec = PolicySpec(
             variant=self.cfg.variant,
             preset=self.cfg.preset,
@@ -136,16 +147,34 @@ class SlotVLAPolicy:
             gflops_per_step=flops / 1e9,
             params=sum(p.numel() for p in model.parameters()),
             checkpoint_digest=digest,
+            bases=tuple((role, e["path"], e["digest"]) for role, e in sorted((self.cfg.bases or {}).items())),
+            compute_dtype=str(compute_dtype).removeprefix("torch."),
         )
+
+    def _autocast(self):
+        """bf16 autocast on the policy's device when it computes in bf16; else nothing."""
+        if self.compute_dtype == torch.float32:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=self.compute_dtype)
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, device: str | torch.device = "cpu", flush_denormal: bool = True
+        cls,
+        path: str | Path,
+        device: str | torch.device = "cpu",
+        flush_denormal: bool = True,
+        compute_dtype: torch.dtype | None = None,
     ) -> SlotVLAPolicy:
+        """Load a checkpoint onto `device`. compute_dtype (default: bfloat16 on CUDA, float32 elsewhere)
+        is the dtype the pretrained towers and LM are loaded in and the steps autocast to."""
         from slotvla.checkpoint import WEIGHTS_FILE, file_digest, load_checkpoint
 
-        model = load_checkpoint(path, device)
-        return cls(model, device, digest=file_digest(Path(path) / WEIGHTS_FILE), flush_denormal=flush_denormal)
+        if compute_dtype is None:
+            compute_dtype = torch.bfloat16 if torch.device(device).type == "cuda" else torch.float32
+        base_dtype = None if compute_dtype == torch.float32 else compute_dtype
+        model = load_checkpoint(path, device, base_dtype=base_dtype)
+        digest = file_digest(Path(path) / WEIGHTS_FILE)
+        return cls(model, device, digest=digest, flush_denormal=flush_denormal, compute_dtype=compute_dtype)
 
     @classmethod
     def from_model(cls, model: SlotVLA, device: str | torch.device = "cpu") -> SlotVLAPolicy:
@@ -158,7 +187,8 @@ class SlotVLAPolicy:
         if not isinstance(instruction, str) or not instruction.strip():
             raise ValueError("instruction is empty; expected a task description such as 'put the bowl on the plate'")
         ids = torch.tensor([self.tokenizer.encode(instruction)], device=self.device)
-        language = self.model.encode_language(ids)[0].clone()  # (M, d)
+        with self._autocast():
+            language = self.model.encode_language(ids)[0].float().clone()  # (M, d)
         noise = None
         if self.cfg.variant != "dense":
             gen = torch.Generator().manual_seed(int(seed) & 0xFFFF_FFFF_FFFF_FFFF)
@@ -209,12 +239,13 @@ class SlotVLAPolicy:
         for i, s in enumerate(states):
             language[i, : lengths[i]] = s.language
             valid[i, : lengths[i]] = True
-        start = self._start_slots(states)
-        out = run_step(self.model, img, start, language, valid, prop)
+        with self._autocast():
+            start = self._start_slots(states)
+            out = run_step(self.model, img, start, language, valid, prop)
         actions = self.codec.from_bins(out.bins.cpu()).numpy().astype(np.float32)
         p = out.perception
         new_states = [
-            replace(s, step=s.step + 1, slots=None if p.slots is None else p.slots[i].clone())
+            replace(s, step=s.step + 1, slots=None if p.slots is None else p.slots[i].float().clone())
             for i, s in enumerate(states)
         ]
         explanations = self._explain(p) if explain and p.slots is not None else None

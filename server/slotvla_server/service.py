@@ -63,6 +63,8 @@ def model_info(spec, *, max_batch: int, max_episodes: int, max_message_bytes: in
         max_message_bytes=max_message_bytes,
         idle_ttl_s=idle_ttl_s,
         device=device,
+        bases=[pb.BaseModel(role=r, path=p, digest=d) for r, p, d in getattr(spec, "bases", ())],
+        compute_dtype=getattr(spec, "compute_dtype", "float32"),
     )
 
 

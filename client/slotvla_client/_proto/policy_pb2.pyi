@@ -150,7 +150,7 @@ class GetModelInfoRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("variant", "preset", "cameras", "image_size", "proprio_dim", "proprio_meaning", "action_dim", "action_meaning", "object_tokens", "relation_tokens", "dense_tokens", "language_tokens_max", "visual_tokens_per_step", "gmacs_per_step", "gflops_per_step", "params", "checkpoint_digest", "max_batch", "max_episodes", "max_message_bytes", "idle_ttl_s", "device")
+    __slots__ = ("variant", "preset", "cameras", "image_size", "proprio_dim", "proprio_meaning", "action_dim", "action_meaning", "object_tokens", "relation_tokens", "dense_tokens", "language_tokens_max", "visual_tokens_per_step", "gmacs_per_step", "gflops_per_step", "params", "checkpoint_digest", "max_batch", "max_episodes", "max_message_bytes", "idle_ttl_s", "device", "bases", "compute_dtype")
     VARIANT_FIELD_NUMBER: _ClassVar[int]
     PRESET_FIELD_NUMBER: _ClassVar[int]
     CAMERAS_FIELD_NUMBER: _ClassVar[int]
@@ -173,6 +173,8 @@ class ModelInfo(_message.Message):
     MAX_MESSAGE_BYTES_FIELD_NUMBER: _ClassVar[int]
     IDLE_TTL_S_FIELD_NUMBER: _ClassVar[int]
     DEVICE_FIELD_NUMBER: _ClassVar[int]
+    BASES_FIELD_NUMBER: _ClassVar[int]
+    COMPUTE_DTYPE_FIELD_NUMBER: _ClassVar[int]
     variant: str
     preset: str
     cameras: _containers.RepeatedScalarFieldContainer[str]
@@ -195,4 +197,16 @@ class ModelInfo(_message.Message):
     max_message_bytes: int
     idle_ttl_s: float
     device: str
-    def __init__(self, variant: _Optional[str] = ..., preset: _Optional[str] = ..., cameras: _Optional[_Iterable[str]] = ..., image_size: _Optional[int] = ..., proprio_dim: _Optional[int] = ..., proprio_meaning: _Optional[str] = ..., action_dim: _Optional[int] = ..., action_meaning: _Optional[str] = ..., object_tokens: _Optional[int] = ..., relation_tokens: _Optional[int] = ..., dense_tokens: _Optional[int] = ..., language_tokens_max: _Optional[int] = ..., visual_tokens_per_step: _Optional[int] = ..., gmacs_per_step: _Optional[float] = ..., gflops_per_step: _Optional[float] = ..., params: _Optional[int] = ..., checkpoint_digest: _Optional[str] = ..., max_batch: _Optional[int] = ..., max_episodes: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., idle_ttl_s: _Optional[float] = ..., device: _Optional[str] = ...) -> None: ...
+    bases: _containers.RepeatedCompositeFieldContainer[BaseModel]
+    compute_dtype: str
+    def __init__(self, variant: _Optional[str] = ..., preset: _Optional[str] = ..., cameras: _Optional[_Iterable[str]] = ..., image_size: _Optional[int] = ..., proprio_dim: _Optional[int] = ..., proprio_meaning: _Optional[str] = ..., action_dim: _Optional[int] = ..., action_meaning: _Optional[str] = ..., object_tokens: _Optional[int] = ..., relation_tokens: _Optional[int] = ..., dense_tokens: _Optional[int] = ..., language_tokens_max: _Optional[int] = ..., visual_tokens_per_step: _Optional[int] = ..., gmacs_per_step: _Optional[float] = ..., gflops_per_step: _Optional[float] = ..., params: _Optional[int] = ..., checkpoint_digest: _Optional[str] = ..., max_batch: _Optional[int] = ..., max_episodes: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., idle_ttl_s: _Optional[float] = ..., device: _Optional[str] = ..., bases: _Optional[_Iterable[_Union[BaseModel, _Mapping]]] = ..., compute_dtype: _Optional[str] = ...) -> None: ...
+
+class BaseModel(_message.Message):
+    __slots__ = ("role", "path", "digest")
+    ROLE_FIELD_NUMBER: _ClassVar[int]
+    PATH_FIELD_NUMBER: _ClassVar[int]
+    DIGEST_FIELD_NUMBER: _ClassVar[int]
+    role: str
+    path: str
+    digest: str
+    def __init__(self, role: _Optional[str] = ..., path: _Optional[str] = ..., digest: _Optional[str] = ...) -> None: ...
