@@ -21,6 +21,7 @@ from safetensors.torch import load_file, save_file
 from slotvla.model.bases import BaseModelError
 from slotvla.model.config import ModelConfig
 from slotvla.model.slotvla import SlotVLA
+from slotvla.train.card import base_lines
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
@@ -46,6 +47,7 @@ def default_card(cfg: ModelConfig) -> str:
         "Freshly initialised weights: not trained. Written by `slotvla init`.\n\n"
         f"- visual tokens per step: {cfg.visual_tokens_per_step}\n"
         f"- cameras: {', '.join(cfg.cameras)} at {cfg.image_size}x{cfg.image_size} RGB\n"
+        + "".join(line + "\n" for line in base_lines(cfg.bases))
     )
 
 

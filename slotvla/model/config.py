@@ -92,13 +92,15 @@ class ModelConfig:
         if self.tokenizer not in TOKENIZERS:
             problems.append(f"tokenizer is {self.tokenizer!r}, expected one of {', '.join(TOKENIZERS)}")
         if self.bases is not None:
-            from slotvla.model.bases import check_roles
+            from slotvla.model.bases import check_roles  # bases.py needs torch; a config without bases does not
 
             problems += check_roles(self.bases)
             if ({"vision", "dino", "siglip"} & set(self.bases)) and self.encoder.kind != "prismatic":
                 problems.append("bases name vision towers, so encoder.kind must be 'prismatic'")
             if "llm" in self.bases and self.decoder.backend != "hf":
                 problems.append("bases name an 'llm' folder, so decoder.backend must be 'hf'")
+            if "llm" in self.bases and self.decoder.lora_rank < 1:
+                problems.append("the 'llm' base is frozen and learns through LoRA: decoder.lora_rank must be >= 1")
         if self.tokenizer == "llm" and not (self.bases and "llm" in self.bases):
             problems.append("tokenizer 'llm' reads the LM's tokenizer folder: bases needs an 'llm' entry")
         if self.variant not in VARIANTS:

@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from slotvla.model.action_decoder import ActionDecoder, NativeDecoder
+from slotvla.model.bases import verify as verify_bases
 from slotvla.model.config import ModelConfig
 from slotvla.model.encoder import VisualEncoder
 from slotvla.model.relation_encoder import RelationEncoder
@@ -56,9 +57,7 @@ class SlotVLA(nn.Module):
         d = cfg.d_model
         bases = cfg.bases or {}
         if bases:
-            from slotvla.model.bases import verify
-
-            verify(bases)  # the folders are the ones pinned in the config, before anything is read from them
+            verify_bases(bases)  # the folders are the ones pinned in the config, before anything is read from them
         self.encoder = VisualEncoder(cfg, base_dtype)
         if cfg.tokenizer == "llm":
             # P from the LM's own embedding table (frozen, read from the decoder, not copied) projected to d

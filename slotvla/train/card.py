@@ -47,6 +47,14 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def base_lines(bases: dict[str, dict[str, str]] | None) -> list[str]:
+    """Card lines naming the pretrained folders a checkpoint needs and does not contain."""
+    return [
+        f"- pretrained base `{role}` (not in model.safetensors): `{e['path']}`, content digest `{e['digest']}`"
+        for role, e in sorted((bases or {}).items())
+    ]
+
+
 def render_card(cfg: dict[str, Any], runs: list[dict[str, Any]], previous_card: str | None = None) -> str:
     """Markdown model card: model, each stage's data/command/settings/figures, kept evaluation text."""
     q01 = [round(x, 4) for x in cfg["action_q01"]]
@@ -61,6 +69,7 @@ def render_card(cfg: dict[str, Any], runs: list[dict[str, Any]], previous_card: 
         f"carryover {'on' if cfg['carryover'] else 'off'}, {cfg['num_relation_queries']} relation queries",
         f"- cameras {', '.join(cfg['cameras'])} at {cfg['image_size']}x{cfg['image_size']} RGB; "
         f"action q01 {q01}, q99 {q99}",
+        *base_lines(cfg.get("bases")),
         "",
     ]
     stages_seen: set[int] = set()

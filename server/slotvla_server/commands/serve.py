@@ -110,5 +110,11 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=settings.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
-    asyncio.run(_serve(settings, args.ready_file))
+    from slotvla.checkpoint import CheckpointError
+
+    try:
+        asyncio.run(_serve(settings, args.ready_file))
+    except CheckpointError as exc:  # says which file or base folder is wrong and what was expected
+        print(f"slotvla serve: {exc}", file=sys.stderr)
+        return 2
     return 0
