@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from slotvla.commands.init import add_model_flags, overrides_from
+from slotvla.commands.init import add_model_flags, bases_from, overrides_from
 
 HELP = "parameters, tokens per step and measured GFLOPs per step of a checkpoint or preset"
 
@@ -25,6 +25,12 @@ def run(args: argparse.Namespace) -> int:
 
         report = model_report(load_checkpoint(args.checkpoint))
         report["checkpoint"] = args.checkpoint
+    elif bases_from(args):  # a preset on pretrained folders: built for real (the folders are read)
+        from slotvla.model.config import preset_config, with_bases
+        from slotvla.model.slotvla import SlotVLA
+
+        cfg = with_bases(preset_config(args.variant, args.preset, **overrides_from(args)), **bases_from(args))
+        report = model_report(SlotVLA(cfg))
     else:
         report = preset_report(args.variant, args.preset, **overrides_from(args))
     if args.json:
