@@ -40,6 +40,8 @@ class PolicySpec:
     gflops_per_step: float
     params: int
     checkpoint_digest: str
+    # (low, high) of each proprio entry in its units; a value outside is refused (empty: no check)
+    proprio_range: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -114,7 +116,7 @@ class SlotVLAPolicy:
         self.tokenizer = InstructionTokenizer(self.cfg.vocab_size, self.cfg.max_language_tokens)
         self.codec = ActionCodec(self.cfg.action_q01, self.cfg.action_q99, self.cfg.action_bins)
         from slotvla.accounting import measure_step_flops
-        from slotvla.libero.proprio import PROPRIO_MEANING
+        from slotvla.libero.proprio import PROPRIO_DIM, PROPRIO_MEANING, PROPRIO_RANGE
         from slotvla.libero.protocol import ACTION_MEANING
 
         flops = measure_step_flops(model, self.device)
@@ -125,6 +127,7 @@ class SlotVLAPolicy:
             image_size=self.cfg.image_size,
             proprio_dim=self.cfg.proprio_dim,
             proprio_meaning=PROPRIO_MEANING,
+            proprio_range=PROPRIO_RANGE if self.cfg.proprio_dim == PROPRIO_DIM else (),
             action_dim=self.cfg.action_dim,
             action_meaning=ACTION_MEANING,
             object_tokens=self.cfg.object_tokens,

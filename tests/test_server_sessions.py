@@ -112,3 +112,36 @@ def test_bad_limits_are_refused():
         SessionStore(max_episodes=0, idle_ttl_s=1)
     with pytest.raises(ValueError, match="idle_ttl_s"):
         SessionStore(max_episodes=1, idle_ttl_s=0)
+
+
+def test_an_episode_idle_past_its_ttl_is_not_found_whatever_the_sweep(policy):
+    clock = Clock()
+    store = SessionStore(max_episodes=8, idle_ttl_s=3, clock=clock)
+    started(store, policy, "idle")
+    busy = started(store, policy, "busy")
+    busy.in_flight = 0
+    clock.now += 3.5  # no sweep has run
+    with pytest.raises(EpisodeNotFound):
+        store.get("idle")
+    assert "idle" not in store and len(store) == 1
+    assert store.get("busy") is busy  # a step in flight keeps it, as in the sweep
+    session, created = store.reserve("idle", "open the drawer", 0)  # the id is free again
+    assert created and not session.ready
+
+
+def test_episodes_belong_to_their_client(policy):
+    store = SessionStore(max_episodes=8, idle_ttl_s=10, clock=Clock())
+    alice, created = store.reserve("ep-1", "open the drawer", 0, client="alice")
+    alice.state = policy.new_episode("open the drawer", 0)
+    with pytest.raises(EpisodeNotFound) as other:
+        store.get("ep-1", client="bob")
+    with pytest.raises(EpisodeNotFound) as never:
+        store.get("ep-2", client="alice")
+    assert str(other.value).replace("ep-1", "ep-2") == str(never.value)  # nothing tells the two apart
+    with pytest.raises(EpisodeNotFound):
+        store.end("ep-1", client="bob")
+    bob, created = store.reserve("ep-1", "close the drawer", 1, client="bob")  # the same id, bob's own
+    assert created and bob is not alice
+    with pytest.raises(EpisodeExists):
+        store.reserve("ep-1", "close the drawer", 1, client="alice")
+    assert store.get("ep-1", client="alice") is alice and store.has("ep-1", client="bob")

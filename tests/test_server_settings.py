@@ -56,3 +56,29 @@ def test_serve_reports_bad_settings_without_a_traceback(capsys):
     assert "max_batch" in capsys.readouterr().err
     assert serve.run(parse([])) == 2  # no checkpoint
     assert "--checkpoint" in capsys.readouterr().err
+
+
+def test_metrics_port_binds_where_the_grpc_port_does_unless_told(monkeypatch):
+    monkeypatch.delenv("SLOTVLA_METRICS_HOST", raising=False)
+    assert serve.settings_from(parse(["--host", "127.0.0.1"])).metrics_address == "127.0.0.1"
+    s = serve.settings_from(parse(["--host", "127.0.0.1", "--metrics-host", "0.0.0.0"]))
+    assert s.metrics_address == "0.0.0.0"
+
+
+def test_tokens_file_names_clients_and_bad_files_say_why(tmp_path):
+    good = tmp_path / "tokens.json"
+    good.write_text('{"alice": "alice-token-0123456789", "bob": "bob-token-0123456789ab"}')
+    s = serve.settings_from(parse(["--tokens", str(good), "--token", "shared-token"]))
+    assert s.client_tokens() == {"alice-token-0123456789": "alice", "bob-token-0123456789ab": "bob", "shared-token": ""}
+    assert "alice-token" not in repr(s)
+    for text, why in [
+        ("not json", "not readable JSON"),
+        ("{}", "holds no clients"),
+        ('{"a b": "token-0123456789abcdef"}', "client name"),
+        ('{"alice": "short"}', "at least 16"),
+        ('{"a": "same-token-0123456789", "b": "same-token-0123456789"}', "same token"),
+    ]:
+        bad = tmp_path / "bad.json"
+        bad.write_text(text)
+        with pytest.raises(ValidationError, match=why):
+            ServerSettings(tokens_file=bad)

@@ -21,7 +21,7 @@ from slotvla_client._proto import policy_pb2 as pb
 from slotvla_client._proto import policy_pb2_grpc as pb_grpc
 
 from .batcher import DynamicBatcher
-from .interceptors import BearerTokenInterceptor
+from .interceptors import BearerTokenInterceptor, RequestDecodingInterceptor
 from .metrics import ServerMetrics
 from .service import PolicyServicer, model_info
 from .sessions import SessionStore
@@ -73,14 +73,13 @@ class PolicyServer:
 
     def _grpc_server(self) -> grpc.aio.Server:
         s = self.settings
-        interceptors = []
-        token = s.token_value()
-        if token:
-            interceptors.append(
-                BearerTokenInterceptor(
-                    token, on_reject=lambda m: self.metrics.errors.labels(m.rsplit("/", 1)[-1], "UNAUTHENTICATED").inc()
-                )
-            )
+        # The first interceptor runs first: a call without a known token is refused before anything
+        # parses its bytes; the decoding one hands the service undecodable requests as errors.
+        interceptors: list[grpc.aio.ServerInterceptor] = []
+        tokens = s.client_tokens()
+        if tokens:
+            interceptors.append(BearerTokenInterceptor(tokens, on_reject=self._count_rejected))
+        interceptors.append(RequestDecodingInterceptor(s.max_message_bytes))
         # gRPC's own ceiling is twice the setting: requests between the two get the service's clearer
         # RESOURCE_EXHAUSTED message (which names max_message_bytes); larger ones never get read.
         options = [
@@ -89,6 +88,11 @@ class PolicyServer:
             ("grpc.so_reuseport", 0),  # a second server on a taken port must fail, not share it
         ]
         return grpc.aio.server(interceptors=interceptors, options=options)
+
+    def _count_rejected(self, method: str) -> None:
+        name = method.rsplit("/", 1)[-1]
+        self.metrics.requests.labels(name).inc()
+        self.metrics.errors.labels(name, "UNAUTHENTICATED").inc()
 
     async def start(self) -> None:
         """Bind, serve NOT_SERVING while warming up, then SERVING; start metrics and the TTL sweeper."""
@@ -110,20 +114,21 @@ class PolicyServer:
             raise OSError(f"could not bind the gRPC port {address} (in use?)")
         await server.start()
         if s.metrics_port >= 0:
-            self.metrics_port = self.metrics.serve(s.metrics_host, s.metrics_port)
+            self.metrics_port = self.metrics.serve(s.metrics_address, s.metrics_port)
         if s.warmup:
             await self._warmup()
         for name in ("", SERVICE_NAME):
             await self.health.set(name, health_pb2.HealthCheckResponse.SERVING)
         self._sweeper = asyncio.get_running_loop().create_task(self._sweep_loop(), name="slotvla-sweeper")
         log.info(
-            "serving %s %s on %s:%d (%s), metrics on %s, max_batch=%d max_delay_ms=%g",
+            "serving %s %s on %s:%d (%s, %s), metrics on %s, max_batch=%d max_delay_ms=%g",
             self.info.variant,
             self.info.preset,
             s.host,
             self.port,
             "TLS" if s.tls_cert else "plaintext",
-            self.metrics_port if self.metrics_port is not None else "off",
+            f"{len(s.client_tokens())} token(s)" if s.client_tokens() else "no auth",
+            f"{s.metrics_address}:{self.metrics_port}" if self.metrics_port is not None else "off",
             s.max_batch,
             s.max_delay_ms,
         )

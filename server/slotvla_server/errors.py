@@ -28,13 +28,13 @@ class InvalidArgument(ServingError):
 
 
 class EpisodeNotFound(ServingError):
-    """The episode id is unknown, was ended, or expired after the idle TTL."""
+    """The episode id is unknown (to this client), was ended, or expired after the idle TTL."""
 
     code = grpc.StatusCode.NOT_FOUND
 
 
 class EpisodeExists(ServingError):
-    """StartEpisode named an id that a different episode already uses."""
+    """StartEpisode named an id that a different episode of the same client already uses."""
 
     code = grpc.StatusCode.ALREADY_EXISTS
 
@@ -76,14 +76,31 @@ class Draining(ServingError):
 
 
 _incident = itertools.count(1)
+# Status messages travel in trailing metadata, whose size gRPC limits (8 KB by default): a message
+# that echoes a long value would turn the documented code into RESOURCE_EXHAUSTED on the client.
+MAX_MESSAGE_CHARS = 512
+
+
+def shown(value: str, limit: int = 64) -> str:
+    """`value` quoted for an error message: whole when short, else its first `limit` characters and length."""
+    if len(value) <= limit:
+        return repr(value)
+    return f"{value[:limit]!r}... ({len(value)} characters)"
+
+
+def _cut(message: str) -> str:
+    if len(message) <= MAX_MESSAGE_CHARS:
+        return message
+    return message[: MAX_MESSAGE_CHARS - 30] + f"... ({len(message)} characters in all)"
 
 
 def status_of(exc: BaseException, method: str = "") -> tuple[grpc.StatusCode, str]:
-    """(code, message) for the client. ValueError (the policy's shape checks) is INVALID_ARGUMENT."""
+    """(code, message) for the client, at most MAX_MESSAGE_CHARS long. ValueError (the policy's shape
+    checks) is INVALID_ARGUMENT."""
     if isinstance(exc, ServingError):
-        return exc.code, str(exc)
+        return exc.code, _cut(str(exc))
     if isinstance(exc, ValueError):
-        return grpc.StatusCode.INVALID_ARGUMENT, str(exc)
+        return grpc.StatusCode.INVALID_ARGUMENT, _cut(str(exc))
     ref = next(_incident)
     log.error("internal error #%d in %s", ref, method or "a call", exc_info=exc)
     return grpc.StatusCode.INTERNAL, f"internal server error #{ref} (details are in the server log)"

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import io
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
 from slotvla_client._proto import policy_pb2 as pb
 
-from .errors import InvalidArgument
+from .errors import InvalidArgument, shown
 
 _ENCODING_NAMES = {pb.Image.RAW_RGB8: "RAW_RGB8", pb.Image.PNG: "PNG", pb.Image.JPEG: "JPEG"}
 _PIL_FORMAT = {pb.Image.PNG: "PNG", pb.Image.JPEG: "JPEG"}
@@ -26,6 +27,17 @@ class ObservationSpec:
     cameras: tuple[str, ...]
     image_size: int
     proprio_dim: int
+    proprio_range: tuple[tuple[float, float], ...] = ()  # (low, high) per entry; empty: finite is enough
+
+
+_OBJECT_REPR = re.compile(r"<[^<>]* at 0x[0-9a-fA-F]+>")
+
+
+def _what_failed(fmt: str, data: bytes, exc: Exception) -> str:
+    """Why `data` is no `fmt` file, in words a client can act on: its size, first bytes and PIL's reason
+    (with the reprs of PIL's own buffers, heap addresses included, taken out)."""
+    reason = " ".join(_OBJECT_REPR.sub("", str(exc)).split())[:120]
+    return f"is not a decodable {fmt} file ({len(data)} bytes starting {data[:8].hex() or '(none)'}: {reason})"
 
 
 def _decode_compressed(img: pb.Image, size: int) -> np.ndarray:
@@ -37,7 +49,7 @@ def _decode_compressed(img: pb.Image, size: int) -> np.ndarray:
     try:
         pil = PILImage.open(io.BytesIO(img.data), formats=[fmt])
     except Exception as exc:  # PIL raises several types for garbage; all mean "not a valid file"
-        raise InvalidArgument(f"{name}.data is not a decodable {fmt} file ({exc})") from None
+        raise InvalidArgument(f"{name}.data {_what_failed(fmt, img.data, exc)}") from None
     width, height = pil.size
     if (height, width) != (size, size):  # checked before .load(): no decompression bomb gets decoded
         raise InvalidArgument(f"{name} is {height}x{width}, the model expects {size}x{size} RGB")
@@ -51,7 +63,7 @@ def _decode_compressed(img: pb.Image, size: int) -> np.ndarray:
     try:
         return np.asarray(pil.convert("RGB"), dtype=np.uint8)
     except Exception as exc:  # truncated or corrupt pixel data after a valid header
-        raise InvalidArgument(f"{name}.data is not a decodable {fmt} file ({exc})") from None
+        raise InvalidArgument(f"{name}.data {_what_failed(fmt, img.data, exc)}") from None
 
 
 def _decode_raw(img: pb.Image, size: int) -> np.ndarray:
@@ -76,10 +88,10 @@ def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.n
     for img in obs.images:
         if img.camera not in spec.cameras:
             raise InvalidArgument(
-                f"observation.images has camera {img.camera!r}, the model expects {list(spec.cameras)}"
+                f"observation.images has camera {shown(img.camera)}, the model expects {list(spec.cameras)}"
             )
         if img.camera in by_camera:
-            raise InvalidArgument(f"observation.images has camera {img.camera!r} twice, expected it once")
+            raise InvalidArgument(f"observation.images has camera {shown(img.camera)} twice, expected it once")
         by_camera[img.camera] = img
     missing = [c for c in spec.cameras if c not in by_camera]
     if missing:
@@ -107,4 +119,10 @@ def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.n
     if not np.isfinite(proprio).all():
         bad = [i for i, v in enumerate(obs.proprio) if not math.isfinite(v)]
         raise InvalidArgument(f"observation.proprio has non-finite values (NaN or inf) at index {bad}")
+    for i, (low, high) in enumerate(spec.proprio_range):
+        if not low <= proprio[i] <= high:
+            raise InvalidArgument(
+                f"observation.proprio[{i}] is {float(obs.proprio[i]):.6g}, expected {low:g} to {high:g} "
+                f"(the physical range of that entry; see ModelInfo.proprio_meaning for its units)"
+            )
     return images, proprio

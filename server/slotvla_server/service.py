@@ -21,10 +21,12 @@ from .errors import (
     Draining,
     EpisodeBusy,
     InvalidArgument,
-    MessageTooLarge,
+    ServingError,
     StepOutOfOrder,
+    shown,
     status_of,
 )
+from .interceptors import current_client
 from .metrics import ServerMetrics
 from .observations import ObservationSpec, decode_observation
 from .sessions import Session, SessionStore
@@ -94,7 +96,9 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         self.info = info
         self.max_message_bytes = max_message_bytes
         spec = policy.spec
-        self.obs_spec = ObservationSpec(tuple(spec.cameras), int(spec.image_size), int(spec.proprio_dim))
+        self.obs_spec = ObservationSpec(
+            tuple(spec.cameras), int(spec.image_size), int(spec.proprio_dim), tuple(getattr(spec, "proprio_range", ()))
+        )
         self.tokens = visual_token_counts(spec)
         self.draining = False
         self._calls = 0  # calls being handled now (a stream counts while one of its steps runs)
@@ -119,25 +123,25 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         self._calls += 1
         self._idle.clear()
         try:
-            if self.draining:
-                raise Draining("the server is shutting down and takes no new calls; retry on another replica")
-            return await fn(*args)
-        except Exception as exc:
-            code, message = status_of(exc, method)
+            try:
+                if self.draining:
+                    raise Draining("the server is shutting down and takes no new calls; retry on another replica")
+                for arg in args:
+                    if isinstance(arg, ServingError):  # a request that did not decode (interceptors.py)
+                        raise arg
+                return await fn(*args)
+            except Exception as exc:
+                code, message = status_of(exc, method)
+                # Its traceback holds the frames, and with them the request (up to twice
+                # max_message_bytes): dropped now, not when the garbage collector gets to the cycle.
+                exc.__traceback__ = None
+            # Aborted outside the except block, so the AbortError does not carry `exc` as its context.
             self.metrics.errors.labels(method, code.name).inc()
             await context.abort(code, message)
         finally:
             self._calls -= 1
             if self._calls == 0:
                 self._idle.set()
-
-    def _check_size(self, request, name: str) -> None:
-        size = request.ByteSize()
-        if size > self.max_message_bytes:
-            raise MessageTooLarge(
-                f"{name} is {size} bytes, the server accepts at most {self.max_message_bytes} "
-                f"(max_message_bytes); send PNG or JPEG images, or fewer cameras"
-            )
 
     # -- rpcs -------------------------------------------------------------------------------------------
 
@@ -154,9 +158,12 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         return await self._guard("GetModelInfo", context, self._info)
 
     async def StreamEpisode(self, request_iterator, context):
+        client = current_client.get()
         episode_id: str | None = None
         try:
             async for request in request_iterator:
+                if isinstance(request, ServingError):  # bytes that are no ActRequest: _guard raises it
+                    await self._guard("StreamEpisode", context, self._refuse, request)
                 if episode_id is None:
                     episode_id = request.episode_id
                     if not episode_id:
@@ -168,15 +175,15 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
                         "StreamEpisode",
                         context,
                         self._refuse,
-                        f"episode_id is {request.episode_id!r}, but this stream carries episode {episode_id!r}",
+                        f"episode_id is {shown(request.episode_id)}, this stream carries episode {shown(episode_id)}",
                     )
                 if not request.episode_id:
                     request.episode_id = episode_id
                 yield await self._guard("StreamEpisode", context, self._stream_act, request)
         finally:
             # The stream owns its episode: when the client closes (or drops) it, the episode ends.
-            if episode_id and episode_id in self.store:
-                self.store.end(episode_id)
+            if episode_id and self.store.has(episode_id, client):
+                self.store.end(episode_id, client)
 
     # -- implementations --------------------------------------------------------------------------------
 
@@ -186,8 +193,9 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         try:
             return await self._act(request)
         except BaseException:
-            if request.episode_id in self.store:
-                self.store.end(request.episode_id)
+            client = current_client.get()
+            if self.store.has(request.episode_id, client):
+                self.store.end(request.episode_id, client)
             raise
 
     async def _refuse(self, message: str) -> None:
@@ -197,7 +205,6 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         return self.info
 
     async def _start(self, request: pb.StartEpisodeRequest) -> pb.StartEpisodeResponse:
-        self._check_size(request, "StartEpisodeRequest")
         instruction = request.instruction
         if not instruction.strip():
             raise InvalidArgument("instruction is empty, expected the task in words, e.g. 'put the bowl on the plate'")
@@ -209,12 +216,12 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
             episode_id = request.episode_id
             if not _EPISODE_ID.match(episode_id):
                 raise InvalidArgument(
-                    f"episode_id is {episode_id[:64]!r}, expected 1 to 128 characters of [A-Za-z0-9._:-]"
+                    f"episode_id is {shown(episode_id)}, expected 1 to 128 characters of [A-Za-z0-9._:-]"
                 )
         else:
             episode_id = secrets.token_hex(16)
         seed = request.seed if request.HasField("seed") else secrets.randbits(32)
-        session, created = self.store.reserve(episode_id, instruction, seed)
+        session, created = self.store.reserve(episode_id, instruction, seed, current_client.get())
         if created:
             try:
                 session.state = await self.batcher.run(self.policy.new_episode, instruction, seed)
@@ -226,13 +233,12 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         )
 
     async def _end(self, request: pb.EndEpisodeRequest) -> pb.EndEpisodeResponse:
-        session = self.store.end(request.episode_id)
+        session = self.store.end(request.episode_id, current_client.get())
         return pb.EndEpisodeResponse(steps=session.step)
 
     async def _act(self, request: pb.ActRequest) -> pb.ActResponse:
         arrived = time.perf_counter()
-        self._check_size(request, "ActRequest")
-        session = self.store.get(request.episode_id)
+        session = self.store.get(request.episode_id, current_client.get())
         step = request.step
         if session.last_response is not None and step == session.step - 1:
             # Exactly-once: the answer to a retried step is the one already given; the slots stay.

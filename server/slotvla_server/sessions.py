@@ -1,4 +1,9 @@
-"""Live episodes: per-episode state, the step counter, the last answer, and the idle TTL.
+"""Live episodes: per-episode state, the step counter, the last answer, the owner and the idle TTL.
+
+Episodes are kept per client (the name its token maps to, "" for the anonymous one): an id names an
+episode only within its client, so another client's lookup of it is NOT_FOUND, exactly as for an id
+that never existed, and a client can neither act on, end, nor learn of another's episodes. The TTL
+is checked at every lookup; `sweep` only frees the memory of episodes nobody asks for.
 
 A `Session` holds the policy's immutable `EpisodeState` (encoded instruction, carried slots) and is
 replaced, not mutated, by each answered step, so a retry can be answered from `last_response` without
@@ -12,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from .errors import EpisodeBusy, EpisodeExists, EpisodeLimit, EpisodeNotFound
+from .errors import EpisodeBusy, EpisodeExists, EpisodeLimit, EpisodeNotFound, shown
 
 
 @dataclass(eq=False)
@@ -31,6 +36,7 @@ class Session:
     in_flight: int | None = None  # the step being computed right now, if any
     ended: bool = False
     extra_bytes: int = field(default=0)  # size of last_response, kept for the memory gauge
+    client: str = ""  # who started it (the token's client name); only that client can see it
 
     @property
     def ready(self) -> bool:
@@ -54,17 +60,38 @@ class SessionStore:
         self.max_episodes = max_episodes
         self.idle_ttl_s = idle_ttl_s
         self.clock = clock
-        self._sessions: dict[str, Session] = {}
+        self._sessions: dict[tuple[str, str], Session] = {}  # by (client, episode_id)
 
     def __len__(self) -> int:
         return len(self._sessions)
 
     def __contains__(self, episode_id: str) -> bool:
-        return episode_id in self._sessions
+        return self.has(episode_id)
 
-    def reserve(self, episode_id: str, instruction: str, seed: int) -> tuple[Session, bool]:
+    def has(self, episode_id: str, client: str = "") -> bool:
+        """The client has a live episode of this id (expired ones are not)."""
+        return self._live(episode_id, client) is not None
+
+    def _expired(self, s: Session) -> bool:
+        return s.ready and s.in_flight is None and self.clock() - s.last_seen > self.idle_ttl_s
+
+    def _live(self, episode_id: str, client: str) -> Session | None:
+        """The session, unless it has been idle past the TTL (then it is ended here, whatever the sweep)."""
+        session = self._sessions.get((client, episode_id))
+        if session is not None and self._expired(session):
+            self._drop(session)
+            return None
+        return session
+
+    def _drop(self, session: Session) -> None:
+        key = (session.client, session.episode_id)
+        if self._sessions.get(key) is session:
+            del self._sessions[key]
+        session.ended = True
+
+    def reserve(self, episode_id: str, instruction: str, seed: int, client: str = "") -> tuple[Session, bool]:
         """Take a place for a new episode -> (session, created). A same-id retry gets the existing one."""
-        existing = self._sessions.get(episode_id)
+        existing = self._live(episode_id, client)
         if existing is not None:
             if existing.instruction == instruction and existing.seed == seed and existing.step == 0:
                 if not existing.ready:
@@ -80,41 +107,39 @@ class SessionStore:
                 f"or wait for idle ones to expire after {self.idle_ttl_s:g} s"
             )
         now = self.clock()
-        session = Session(episode_id=episode_id, instruction=instruction, seed=seed, created=now, last_seen=now)
-        self._sessions[episode_id] = session
+        session = Session(
+            episode_id=episode_id, instruction=instruction, seed=seed, created=now, last_seen=now, client=client
+        )
+        self._sessions[(client, episode_id)] = session
         return session, True
 
     def release(self, session: Session) -> None:
         """Give back a place whose start failed."""
-        if self._sessions.get(session.episode_id) is session:
-            del self._sessions[session.episode_id]
-        session.ended = True
+        self._drop(session)
 
-    def get(self, episode_id: str) -> Session:
-        """The live, started episode with this id (and mark it seen), else EpisodeNotFound."""
-        session = self._sessions.get(episode_id)
+    def get(self, episode_id: str, client: str = "") -> Session:
+        """The client's live, started episode with this id (and mark it seen), else EpisodeNotFound."""
+        session = self._live(episode_id, client)
         if session is None or not session.ready:
             raise EpisodeNotFound(
-                f"episode_id {episode_id!r} is not a live episode (never started, ended, or idle for more "
+                f"episode_id {shown(episode_id)} is not a live episode (never started, ended, or idle for more "
                 f"than {self.idle_ttl_s:g} s)"
             )
         session.last_seen = self.clock()
         return session
 
-    def end(self, episode_id: str) -> Session:
+    def end(self, episode_id: str, client: str = "") -> Session:
         """Remove an episode; an Act in flight for it finishes but its answer is not kept."""
-        session = self.get(episode_id)
-        del self._sessions[episode_id]
-        session.ended = True
+        session = self.get(episode_id, client)
+        self._drop(session)
         return session
 
     def sweep(self) -> list[Session]:
-        """End every episode idle for longer than the TTL (never one with an Act in flight)."""
-        cutoff = self.clock() - self.idle_ttl_s
-        expired = [s for s in self._sessions.values() if s.ready and s.in_flight is None and s.last_seen < cutoff]
+        """Free every episode idle for longer than the TTL (never one with an Act in flight). Lookups
+        already treat those as gone; this only gives their memory back."""
+        expired = [s for s in self._sessions.values() if self._expired(s)]
         for s in expired:
-            del self._sessions[s.episode_id]
-            s.ended = True
+            self._drop(s)
         return expired
 
     def active(self, window_s: float) -> int:

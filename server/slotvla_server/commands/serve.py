@@ -20,16 +20,19 @@ _FLAGS: list[tuple[str, str, type | None, str]] = [
     ("--host", "host", str, "address to bind [SLOTVLA_HOST, 0.0.0.0]"),
     ("--port", "port", int, "gRPC port, 0 for any free one [SLOTVLA_PORT, 50051]"),
     ("--metrics-port", "metrics_port", int, "Prometheus port, 0 any, -1 off [SLOTVLA_METRICS_PORT, 9090]"),
+    ("--metrics-host", "metrics_host", str, "address to bind the metrics port [SLOTVLA_METRICS_HOST, --host]"),
     ("--max-batch", "max_batch", int, "episodes per model step [SLOTVLA_MAX_BATCH, 16]"),
     ("--max-delay-ms", "max_delay_ms", float, "longest batch wait after its first call [SLOTVLA_MAX_DELAY_MS, 5]"),
     ("--max-episodes", "max_episodes", int, "live episodes at most [SLOTVLA_MAX_EPISODES, 4096]"),
     ("--idle-ttl-s", "idle_ttl_s", float, "end episodes idle this long [SLOTVLA_IDLE_TTL_S, 300]"),
     ("--max-message-bytes", "max_message_bytes", int, "largest request [SLOTVLA_MAX_MESSAGE_BYTES, 4 MiB]"),
     ("--token", "token", str, "bearer token required on every call [SLOTVLA_TOKEN, none]"),
+    ("--tokens", "tokens_file", str, 'JSON {"client": "token"}: named clients [SLOTVLA_TOKENS_FILE, none]'),
     ("--tls-cert", "tls_cert", str, "PEM certificate chain (with --tls-key) [SLOTVLA_TLS_CERT]"),
     ("--tls-key", "tls_key", str, "PEM private key [SLOTVLA_TLS_KEY]"),
     ("--grace-s", "grace_s", float, "on SIGTERM, time left to in-flight calls [SLOTVLA_GRACE_S, 30]"),
     ("--torch-threads", "torch_threads", int, "torch intra-op threads [SLOTVLA_TORCH_THREADS]"),
+    ("--malloc-arenas", "malloc_arenas", int, "glibc malloc arenas, 0 glibc's default [SLOTVLA_MALLOC_ARENAS, 2]"),
     ("--log-level", "log_level", str, "DEBUG, INFO, WARNING [SLOTVLA_LOG_LEVEL, INFO]"),
 ]
 
@@ -61,6 +64,28 @@ def settings_from(args: argparse.Namespace):
     return ServerSettings(**given)
 
 
+def limit_malloc_arenas(arenas: int) -> bool:
+    """Cap glibc's malloc arenas (M_ARENA_MAX); False where there is no glibc or `arenas` is 0.
+
+    gRPC reads each request on one of its threads into one buffer; with glibc's default of up to 8
+    arenas per core, each thread's arena keeps the freed buffers of large requests (refused ones
+    included) for reuse, so RSS grows by about 18 MB over the first few hundred 1.3 MB requests and
+    never returns it. Two arenas keep that under 5 MB (benchmarks/fuzz.py, rss_mb)."""
+    if arenas <= 0:
+        return False
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name) if name else None
+        mallopt = getattr(libc, "mallopt", None)
+    except OSError:
+        return False
+    m_arena_max = -8  # from glibc's malloc.h
+    return bool(mallopt is not None and mallopt(m_arena_max, int(arenas)) == 1)
+
+
 async def _serve(settings, ready_file: str | None) -> None:
     import asyncio
     import logging
@@ -70,6 +95,7 @@ async def _serve(settings, ready_file: str | None) -> None:
     from slotvla_server.app import PolicyServer
 
     log = logging.getLogger("slotvla_server")
+    limit_malloc_arenas(settings.malloc_arenas)
     if settings.torch_threads:
         import torch
 
