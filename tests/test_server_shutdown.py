@@ -7,7 +7,9 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
+from collections import Counter
 
 import grpc
 import numpy as np
@@ -71,3 +73,63 @@ def test_sigterm_finishes_in_flight_calls_and_refuses_new_ones(checkpoint, tmp_p
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_sigterm_with_eight_clients_stepping_gives_unavailable_only_and_exits_in_grace(checkpoint, tmp_path):
+    """4 unary and 4 streamed clients step without pause through a SIGTERM: every call answers or is
+    UNAVAILABLE (never CANCELLED), the log holds no traceback, and the process exits within --grace-s."""
+    grace_s = 10.0
+    proc, ready = start_server(checkpoint, tmp_path, "--grace-s", str(grace_s), "--max-delay-ms", "2")
+    target = f"127.0.0.1:{ready['port']}"
+    codes: list[str] = []
+    lock = threading.Lock()
+    stepping = threading.Barrier(9)
+
+    def client(streamed: bool, seed: int) -> None:
+        # As a retrying client does: after UNAVAILABLE try again at once, until the server is gone, so
+        # that calls keep arriving through every phase of the drain.
+        with PolicyClient(target, timeout_s=30, retries=0) as c:
+            info = c.model_info()
+            s = info.image_size
+            obs = ({cam: np.zeros((s, s, 3), np.uint8) for cam in info.cameras}, np.zeros(info.proprio_dim, np.float32))
+            first = True
+            while proc.poll() is None:
+                try:
+                    ep = (c.stream_episode if streamed else c.start_episode)("open the drawer", seed=seed)
+                    for _ in range(20):
+                        ep.act(*obs)
+                        with lock:
+                            codes.append("OK")
+                        if first:
+                            first = False
+                            stepping.wait(60)
+                    ep.end()
+                except PolicyError as e:
+                    with lock:
+                        codes.append(e.code.name)
+                    if e.code != grpc.StatusCode.UNAVAILABLE:
+                        return
+                    time.sleep(0.01)
+
+    threads = [threading.Thread(target=client, args=(i % 2 == 1, i)) for i in range(8)]
+    try:
+        for t in threads:
+            t.start()
+        stepping.wait(120)  # all 8 have answered steps
+        time.sleep(0.5)
+        signalled = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        for t in threads:
+            t.join(60)
+        assert proc.wait(timeout=grace_s + 10) == 0
+        took = time.monotonic() - signalled
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    log = (tmp_path / "server.log").read_text()
+    seen = Counter(codes)
+    assert set(seen) == {"OK", "UNAVAILABLE"}, seen
+    assert seen["UNAVAILABLE"] >= 8 and seen["OK"] > 8
+    assert "Traceback" not in log and "CancelledError" not in log, log[-3000:]
+    assert took < grace_s + 5.0

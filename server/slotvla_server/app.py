@@ -167,7 +167,16 @@ class PolicyServer:
         if not finished:
             log.warning("calls still in flight after the %g s grace period; stopping anyway", grace)
         if self._server is not None:
-            await self._server.stop(max(0.0, grace - (time.perf_counter() - t0)) if finished else 0)
+            stop = asyncio.ensure_future(
+                self._server.stop(max(0.0, grace - (time.perf_counter() - t0)) if finished else 0)
+            )
+            # stop() tells gRPC core to shut down (GOAWAY) before its first await; a short sleep
+            # lets it get there, then the calls held during the drain hear UNAVAILABLE.
+            await asyncio.sleep(0.01)
+            self.service.stopping.set()
+            await stop
+        else:
+            self.service.stopping.set()
         if self._sweeper is not None:
             self._sweeper.cancel()
         await self.batcher.close()

@@ -13,12 +13,12 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+import grpc
 from slotvla_client._proto import policy_pb2 as pb
 from slotvla_client._proto import policy_pb2_grpc as pb_grpc
 
 from .batcher import DynamicBatcher, StepOutput
 from .errors import (
-    Draining,
     EpisodeBusy,
     InvalidArgument,
     ServingError,
@@ -101,6 +101,9 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         )
         self.tokens = visual_token_counts(spec)
         self.draining = False
+        # Set once the gRPC server has begun to stop (GOAWAY sent): calls that came during the drain
+        # wait for it and only then hear UNAVAILABLE (see _refuse_while_draining).
+        self.stopping = asyncio.Event()
         self._calls = 0  # calls being handled now (a stream counts while one of its steps runs)
         self._idle = asyncio.Event()
         self._idle.set()
@@ -120,12 +123,12 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
     async def _guard(self, method: str, context, fn: Callable[..., Awaitable[Any]], *args) -> Any:
         """Run one call: count it, refuse it while draining, map any failure to a status code."""
         self.metrics.requests.labels(method).inc()
+        if self.draining:
+            return await self._refuse_while_draining(method, context)
         self._calls += 1
         self._idle.clear()
         try:
             try:
-                if self.draining:
-                    raise Draining("the server is shutting down and takes no new calls; retry on another replica")
                 for arg in args:
                     if isinstance(arg, ServingError):  # a request that did not decode (interceptors.py)
                         raise arg
@@ -142,6 +145,18 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
             self._calls -= 1
             if self._calls == 0:
                 self._idle.set()
+
+    async def _refuse_while_draining(self, method: str, context) -> None:
+        """UNAVAILABLE, but only once the gRPC server has begun to stop. Answered at once, a client's
+        retry would come back on the same connection, and one that lands just as the server stops is
+        dropped by gRPC as CANCELLED; held until then, the answer reaches the client after the
+        server's GOAWAY, so the retry opens a new connection (UNAVAILABLE there too, or another
+        replica) and the client sends nothing else here meanwhile. Not counted as in flight."""
+        await self.stopping.wait()
+        self.metrics.errors.labels(method, "UNAVAILABLE").inc()
+        await context.abort(
+            grpc.StatusCode.UNAVAILABLE, "the server is shutting down and takes no new calls; retry on another replica"
+        )
 
     # -- rpcs -------------------------------------------------------------------------------------------
 
