@@ -178,3 +178,22 @@ def test_comparison_table_of_a_trial_range_is_recomputed_from_the_episode_log(tm
     assert rows[1:] == ["| **Average** | 0.50 |", "| **No. Token** | 20 |", "| Task 1 | 0.00 |", "| Task 2 | 1.00 |"]
     assert main(["eval-table", str(tmp_path / "run"), "--trials", "3:1"]) == 2
     assert "expected A:B" in capsys.readouterr().err
+
+
+def test_a_dead_workers_record_keeps_the_steps_it_reported():
+    class DiesAfterSteps(_ScriptedWorker):
+        def send(self, msg):
+            job = msg["job"]
+            if job["attempt"] == 0:  # reports 7 policy steps (17 env steps), then the process dies
+                self.outbox.append({"type": "progress", "runs": [[job["task"]["name"], job["trial"], 7, 17]]})
+                self._dead = "exit code -9"
+                return
+            super().send(msg)
+
+    seen = []
+    jobs = plan_jobs([_task(0, "a")], [1], trials=1, base_seed=0)
+    Scheduler(lambda wid: DiesAfterSteps(wid, set(), set(), []), 1, 1, jobs, lambda r, f: seen.append((r, f))).run()
+    (crashed, final_flag), (retried, final) = seen
+    assert crashed["error"].startswith("worker crashed") and not final_flag
+    assert (crashed["steps"], crashed["env_steps"]) == (7, 17)
+    assert final and retried["error"] is None and retried["attempt"] == 1

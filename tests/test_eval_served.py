@@ -4,9 +4,12 @@ reported, and an episode whose server went away mid-episode is restarted from it
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import threading
 import time
+from typing import ClassVar
 
 import pytest
 from slotvla_eval.backends import ThreadWorker
@@ -42,6 +45,12 @@ class _Server:
 
     def restart(self):
         self.stop()
+        self.start()
+
+    def rolling_restart(self):
+        """As a deploy does: SIGTERM (the server drains and exits), then a new one on the same port."""
+        self.proc.send_signal(signal.SIGTERM)
+        assert self.proc.wait(timeout=60) == 0
         self.start()
 
 
@@ -86,6 +95,35 @@ def test_lost_server_session_restarts_the_episode(server, tmp_path):
     assert r["visual_tokens_per_step"] > 0 and r["policy_latency_ms"]["p50"] > 0
     assert summary["overall"]["restarted"] == 1 and summary["overall"]["errors"] == 0
     assert summary["policy"]["variant"] == "orc" and summary["policy"]["cameras"]
+
+
+class _RollingRestartEnv(_RestartingEnv):
+    """A real env that, at its `at`-th step, starts a rolling restart of the server in the background
+    while every episode goes on stepping."""
+
+    restarts: ClassVar[list[threading.Thread]] = []
+
+    def step(self, action):
+        self.n += 1
+        if self.n == self.at and not self.restarts:
+            self.restarts.append(threading.Thread(target=self.server.rolling_restart))
+            self.restarts[0].start()
+        return self.env.step(action)
+
+
+def test_a_rolling_restart_mid_run_records_every_episode_once_without_errors(server, tmp_path):
+    factory = lambda task, cams, size: _RollingRestartEnv(default_env_factory(task, cams, size), 14, server)  # noqa: E731
+    policy = PolicyConfig(kind="served", target=f"127.0.0.1:{server.port}", deadline_s=20.0, server_wait_s=120.0)
+    worker = WorkerConfig(policy=policy, inflight=2, max_policy_steps=10)
+    cfg = EvalConfig(suite="libero_goal", tasks="1", trials=3, workers=1, out=str(tmp_path), worker=worker,
+                     progress=False)
+    summary = run_eval(cfg, make_worker=lambda wid: ThreadWorker(worker, wid, factory), write_plots_files=False)
+    _RollingRestartEnv.restarts[0].join(120)
+    records = read_jsonl(tmp_path / "episodes.jsonl")
+    assert sorted(r["trial"] for r in records) == [0, 1, 2]  # each episode recorded exactly once
+    assert all(r["error"] is None and r["steps"] == 10 for r in records), records
+    assert sum(r["restarted"] for r in records) >= 1  # the restart did land mid-episode
+    assert summary["overall"]["errors"] == 0
 
 
 def test_a_folder_resumes_against_the_same_checkpoint_on_a_new_port_but_not_another_checkpoint(server, tmp_path):

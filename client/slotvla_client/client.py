@@ -126,6 +126,16 @@ class PolicyClient:
             request.seed = int(seed)
         return self._call(self._stub.StartEpisode, request)
 
+    def end_episode(self, episode_id: str) -> int | None:
+        """End an episode by id, e.g. one a crashed process left open -> its steps, or None when the
+        server does not know it (never started, ended, expired, or another client's)."""
+        try:
+            return int(self._call(self._stub.EndEpisode, pb.EndEpisodeRequest(episode_id=episode_id)).steps)
+        except PolicyError as exc:
+            if exc.code == grpc.StatusCode.NOT_FOUND:
+                return None
+            raise
+
     def wait_until_ready(self, timeout_s: float = 30.0) -> None:
         """Block until the channel connects (raises PolicyError UNAVAILABLE after `timeout_s`)."""
         try:

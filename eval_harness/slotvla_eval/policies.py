@@ -127,8 +127,16 @@ class _ServedEpisode(EpisodePolicy):
     def __init__(self, driver: ServedDriver, job: Job):
         self.driver = driver
         self.stack = contextlib.ExitStack()
+        episode_id = job.episode_id()
+        # What an earlier attempt of this job left open (its worker was killed, or the whole run was
+        # and is being resumed) would hold a place on the server until the idle TTL: end it first.
+        # The server answers NOT_FOUND for ids that are not live, and only this run names them.
+        if episode_id is not None:
+            for attempt in sorted({job.attempt, max(0, job.attempt - 1)}):
+                driver.retrying(lambda a=attempt: driver.client.end_episode(job.episode_id(a)))
         self.episode = self.stack.enter_context(
-            driver.client.start_episode(job.task.instruction, seed=job.seed)
+            driver.retrying(lambda: driver.client.start_episode(job.task.instruction, seed=job.seed,
+                                                                episode_id=episode_id))
         )
 
     def act(self, obs):
@@ -183,10 +191,15 @@ class ServedDriver(PolicyDriver):
         self.info = info
 
     def _model_info(self, wait_s: float):
-        give_up = time.monotonic() + wait_s
+        return self.retrying(self.client.model_info, wait_s)
+
+    def retrying(self, call, wait_s: float | None = None):
+        """`call()`, tried again while the server is UNAVAILABLE (restarting), for up to `wait_s`
+        (default cfg.server_wait_s)."""
+        give_up = time.monotonic() + (self.cfg.server_wait_s if wait_s is None else wait_s)
         while True:
             try:
-                return self.client.model_info()
+                return call()
             except self.PolicyError as e:
                 if getattr(e.code, "name", "") != "UNAVAILABLE" or time.monotonic() > give_up:
                     raise

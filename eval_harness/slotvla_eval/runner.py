@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 from collections.abc import Callable
@@ -60,7 +61,10 @@ def run_eval(cfg: EvalConfig, make_worker: Callable[[int], object] | None = None
     if worker_cfg.video_dir is not None and not os.path.isabs(worker_cfg.video_dir):
         worker_cfg = replace(worker_cfg, video_dir=str(out / worker_cfg.video_dir))
 
-    jobs = plan_jobs(tasks, task_nums, cfg.trials, cfg.seed)
+    # Server episode ids name the output folder, so a resumed run (or a worker that inherits a
+    # crashed one's job) can end what an earlier attempt left open on the server.
+    run = hashlib.sha256(str(out.resolve()).encode()).hexdigest()[:12]
+    jobs = [replace(j, run=run) for j in plan_jobs(tasks, task_nums, cfg.trials, cfg.seed)]
     planned_keys = {j.key for j in jobs}
     done, attempts = log.state()
     todo = [replace(j, attempt=attempts.get(j.key, 0)) for j in jobs if j.key not in done]

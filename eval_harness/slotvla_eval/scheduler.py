@@ -42,6 +42,8 @@ class Scheduler:
         for job in jobs:
             self.pending.setdefault(_task_key(job), deque()).append(job)
         self.inflight: dict[int, dict[tuple[str, int], Job]] = {}
+        # (policy steps, env steps) last reported per job in flight, for the record if its worker dies
+        self.progress: dict[tuple[str, int], tuple[int, int]] = {}
         self.workers: dict[int, object] = {}
         self.ready: dict[int, bool] = {}
         self.policy: dict | None = None
@@ -99,7 +101,8 @@ class Scheduler:
         if not was_ready and "policy could not start" in reason:
             raise RunAborted(reason)
         for job in jobs.values():
-            self._requeue_or_finish(job, error_record(job, f"worker crashed: {reason}", wid))
+            steps, env_steps = self.progress.pop(job.key, (0, 0))
+            self._requeue_or_finish(job, error_record(job, f"worker crashed: {reason}", wid, steps, env_steps))
         if self.restarts_left <= 0:
             raise RunAborted(f"workers keep dying, last: {reason}")
         self.restarts_left -= 1
@@ -120,8 +123,13 @@ class Scheduler:
                         if msg["type"] == "ready":
                             self.ready[wid] = True
                             self.policy = self.policy or msg["policy"]
+                        elif msg["type"] == "progress":
+                            for task, trial, steps, env_steps in msg["runs"]:
+                                if (task, trial) in self.inflight[wid]:
+                                    self.progress[(task, trial)] = (steps, env_steps)
                         elif msg["type"] == "result":
                             rec = msg["record"]
+                            self.progress.pop((rec["task"], rec["trial"]), None)
                             job = self.inflight[wid].pop((rec["task"], rec["trial"]))
                             self._requeue_or_finish(job, rec)
                             self._fill(wid, prefer=_task_key(job))

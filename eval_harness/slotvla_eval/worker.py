@@ -5,6 +5,8 @@ processes, queues for Ray actors and in-process threads). Messages are plain JSO
 
 - in:  {"type": "job", "job": Job.to_dict()}, {"type": "stop"}
 - out: {"type": "ready", "policy": {...}}, {"type": "result", "record": {...}},
+       {"type": "progress", "runs": [[task name, trial, policy steps, env steps], ...]} (every
+       PROGRESS_EVERY_S, so the record of a job whose worker dies keeps the steps it took),
        {"type": "fatal", "error": str}
 
 Each slot holds one env, reused across the trials of its task; a job goes to a free slot that already
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import random
+import time
 import traceback
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
@@ -33,6 +36,7 @@ from slotvla_eval.policies import PolicyDriver, build_driver
 from slotvla_eval.video import EpisodeVideo
 
 EnvFactory = Callable[[TaskSpec, tuple[str, ...], int], Any]
+PROGRESS_EVERY_S = 1.0
 
 
 class Mailbox(Protocol):
@@ -139,8 +143,15 @@ def worker_loop(
             fail(job, f"env raised: {type(e).__name__}: {e}")
         return True
 
+    reported = time.monotonic()
     try:
         while True:
+            if time.monotonic() - reported >= PROGRESS_EVERY_S:
+                reported = time.monotonic()
+                runs = [[s.run.job.task.name, s.run.job.trial, s.run.steps, s.run.env_steps]
+                        for s in slots if s.run is not None]
+                if runs:
+                    mailbox.send({"type": "progress", "runs": runs})
             active = [s for s in slots if s.run is not None]
             runnable = any(not s.run.waiting() for s in active)
             startable = bool(backlog) and len(active) < len(slots)

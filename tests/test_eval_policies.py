@@ -1,0 +1,52 @@
+"""The served policy driver against a live server: a job's retry ends what its earlier attempt left open
+on the server (a killed worker's episode), and episode ids are the job's, the same in any worker."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from slotvla_client import PolicyClient
+from slotvla_eval.config import PolicyConfig
+from slotvla_eval.jobs import plan_jobs
+from slotvla_eval.policies import ServedDriver
+from slotvla_server.app import ServerThread
+from slotvla_server.settings import ServerSettings
+
+from slotvla.libero.env import suite_tasks
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    from slotvla.cli import main
+    from slotvla.policy import SlotVLAPolicy
+
+    out = tmp_path_factory.mktemp("ckpt") / "orc_tiny"
+    assert main(["init", "--variant", "orc", "--preset", "tiny", "--out", str(out)]) == 0
+    settings = ServerSettings(host="127.0.0.1", port=0, metrics_port=-1, warmup=False)
+    with ServerThread(SlotVLAPolicy.from_checkpoint(out), settings) as srv:
+        yield srv
+
+
+def test_a_retried_job_ends_the_episode_its_killed_worker_left_open(server):
+    from dataclasses import replace
+
+    job = replace(plan_jobs(suite_tasks("libero_goal")[:1], [1], trials=1, base_seed=0)[0], run="r1")
+    # The first attempt's worker stepped its episode 3 times, then was killed without ending it.
+    with PolicyClient(server.target, timeout_s=30) as dead_worker:
+        info = dead_worker.model_info()
+        left_open = dead_worker.start_episode(job.task.instruction, seed=job.seed, episode_id=job.episode_id())
+        s = info.image_size
+        for _ in range(3):
+            left_open.act({c: np.zeros((s, s, 3), np.uint8) for c in info.cameras}, np.zeros(8, np.float32))
+    assert len(server.server.store) == 1
+    driver = ServedDriver(PolicyConfig(kind="served", target=server.target, deadline_s=30.0))
+    try:
+        retry = replace(job, attempt=1)
+        episode = driver.start(retry, env=None, obs=None)
+        assert episode.episode.episode_id == retry.episode_id() != job.episode_id()
+        assert not server.server.store.has(job.episode_id())  # the inherited episode was ended
+        assert len(server.server.store) == 1
+        episode.close()
+        assert len(server.server.store) == 0
+    finally:
+        driver.close()
