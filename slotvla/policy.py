@@ -43,6 +43,8 @@ class PolicySpec:
     # pretrained bases the checkpoint was trained on: (role, folder, content digest); () for none
     bases: tuple[tuple[str, str, str], ...] = ()
     compute_dtype: str = "float32"  # "bfloat16" where the towers and the LM run in bf16 (GPU)
+    # (low, high) of each proprio entry in its units; a value outside is refused (empty: no check)
+    proprio_range: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -124,7 +126,7 @@ class SlotVLAPolicy:
         self.tokenizer = model.tokenizer
         self.codec = ActionCodec(self.cfg.action_q01, self.cfg.action_q99, self.cfg.action_bins)
         from slotvla.accounting import measure_step_flops
-        from slotvla.libero.proprio import PROPRIO_MEANING
+        from slotvla.libero.proprio import PROPRIO_DIM, PROPRIO_MEANING, PROPRIO_RANGE
         from slotvla.libero.protocol import ACTION_MEANING
 
         with self._autocast():
@@ -136,6 +138,7 @@ class SlotVLAPolicy:
             image_size=self.cfg.image_size,
             proprio_dim=self.cfg.proprio_dim,
             proprio_meaning=PROPRIO_MEANING,
+            proprio_range=PROPRIO_RANGE if self.cfg.proprio_dim == PROPRIO_DIM else (),
             action_dim=self.cfg.action_dim,
             action_meaning=ACTION_MEANING,
             object_tokens=self.cfg.object_tokens,
