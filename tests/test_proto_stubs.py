@@ -104,3 +104,17 @@ def test_comment_check_catches_a_bare_field():
     """The documentation check above can fail: a field with no comment is reported."""
     text = "message X {\n  uint32 width = 1;\n}\n"
     assert _statements_without_comment(text) == ["uint32 width = 1;"]
+
+
+def test_proto_names_its_packages_for_go_java_and_csharp():
+    """protoc-gen-go refuses a proto without go_package; Java and C# get stable names, not defaults."""
+    from slotvla_client._proto import policy_pb2
+
+    options = policy_pb2.DESCRIPTOR.GetOptions()
+    assert options.go_package == "slotvla/v1;slotvlav1"
+    assert (options.java_package, options.java_multiple_files, options.java_outer_classname) == (
+        "slotvla.v1",
+        True,
+        "PolicyProto",
+    )
+    assert options.csharp_namespace == "SlotVla.V1"
