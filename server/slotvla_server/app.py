@@ -16,13 +16,13 @@ import time
 import grpc
 import numpy as np
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
-from grpc_reflection.v1alpha import reflection
 from slotvla_client._proto import policy_pb2 as pb
 from slotvla_client._proto import policy_pb2_grpc as pb_grpc
 
 from .batcher import DynamicBatcher
 from .interceptors import BearerTokenInterceptor
 from .metrics import ServerMetrics
+from .reflection import enable_reflection
 from .service import PolicyServicer, model_info
 from .sessions import SessionStore
 from .settings import ServerSettings
@@ -97,7 +97,7 @@ class PolicyServer:
         server = self._server = self._grpc_server()
         pb_grpc.add_PolicyServiceServicer_to_server(self.service, server)
         health_pb2_grpc.add_HealthServicer_to_server(self.health, server)
-        reflection.enable_server_reflection((SERVICE_NAME, health.SERVICE_NAME, reflection.SERVICE_NAME), server)
+        enable_reflection((SERVICE_NAME, health.SERVICE_NAME), server)  # v1 and v1alpha
         for name in ("", SERVICE_NAME):
             await self.health.set(name, health_pb2.HealthCheckResponse.NOT_SERVING)
         address = f"{s.host}:{s.port}"
