@@ -1,21 +1,24 @@
-"""Cross-language proof: the Node.js client (@grpc/grpc-js + @grpc/proto-loader, loading proto/)
+"""Cross-language proof: the Node.js client (@grpc/grpc-js + @grpc/proto-loader, loading the proto)
 starts an episode, acts 5 steps and ends it against a live server, and gets the same actions as the
-Python client for the same frames and seed."""
+Python client for the same frames and seed; its CLI refuses bad flags by name.
+
+Cost: `npm ci` in client/node once (about 25 s, from the npm registry).
+"""
 
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _node import NODE_DIR, ensure_node_modules
 from slotvla_client import PolicyClient
 from slotvla_server.app import ServerThread
 from slotvla_server.settings import ServerSettings
 
-NODE_DIR = Path(__file__).resolve().parents[1] / "client" / "node"
+ROOT = Path(__file__).resolve().parents[1]
 INSTRUCTION = "put the black bowl on the plate"
 TOKEN = "node-test-token"
 
@@ -23,14 +26,10 @@ TOKEN = "node-test-token"
 @pytest.fixture(scope="module")
 def node_modules():
     """npm packages as pinned by package-lock.json (installed once; node_modules is not committed)."""
-    if shutil.which("node") is None or shutil.which("npm") is None:
-        pytest.fail("node and npm are needed for the Node.js client test (CI has both)")
-    marker = NODE_DIR / "node_modules" / "@grpc" / "grpc-js" / "package.json"
-    if not marker.exists():
-        subprocess.run(
-            ["npm", "ci", "--no-audit", "--no-fund", "--loglevel=error"], cwd=NODE_DIR, check=True, timeout=600
-        )
-    return NODE_DIR / "node_modules"
+    try:
+        return ensure_node_modules()
+    except RuntimeError as e:
+        pytest.fail(str(e))
 
 
 @pytest.fixture(scope="module")
@@ -46,10 +45,11 @@ def server(tmp_path_factory):
         yield srv
 
 
-def run_demo(server, *flags: str) -> subprocess.CompletedProcess:
+def run_demo(server, *flags: str, cwd: Path = NODE_DIR, demo: str = "episode_demo.js") -> subprocess.CompletedProcess:
+    target = ["--target", server.target] if server is not None else []
     return subprocess.run(
-        ["node", "episode_demo.js", "--target", server.target, *flags],
-        cwd=NODE_DIR,
+        ["node", demo, *target, *flags],
+        cwd=cwd,
         capture_output=True,
         text=True,
         timeout=120,
@@ -76,3 +76,22 @@ def test_node_client_sees_status_codes(node_modules, server):
     done = run_demo(server, "--steps", "1", "--token", "wrong")
     assert done.returncode == 1
     assert "code 16" in done.stderr  # UNAUTHENTICATED
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--pixel", "300"], "--pixel takes a grey level from 0 to 255, got '300'"),
+        (["--steps", ""], "--steps takes a whole number of steps from 1 to 100000, got ''"),
+        (["--steps", "five"], "--steps takes a whole number of steps from 1 to 100000, got 'five'"),
+        (["--steps", "1e3"], "--steps takes a whole number of steps from 1 to 100000, got '1e3'"),
+        (["--steps"], "--steps needs a value"),
+        (["--seed", "-1"], "--seed takes a whole number from 0 to 4294967295 (uint32), got '-1'"),
+        (["--target", ""], "--target takes a non-empty string, got ''"),
+        (["--frames", "2"], "unknown flag --frames; expected one of --target, --steps"),
+    ],
+)
+def test_node_cli_refuses_bad_flags_by_name(node_modules, flags, message):
+    done = run_demo(None, *flags)
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr and done.stdout == ""
