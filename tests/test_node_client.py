@@ -1,14 +1,17 @@
 """Cross-language proof: the Node.js client (@grpc/grpc-js + @grpc/proto-loader, loading the proto)
 starts an episode, acts 5 steps and ends it against a live server, and gets the same actions as the
-Python client for the same frames and seed; its CLI refuses bad flags by name.
+Python client for the same frames and seed; packed with `npm pack` and installed into an empty folder,
+it runs from there on its bundled proto; its CLI refuses bad flags by name.
 
-Cost: `npm ci` in client/node once (about 25 s, from the npm registry).
+Cost: `npm ci` in client/node once (about 25 s) and `npm install` of the tarball (about 10 s), both
+from the npm registry.
 """
 
 from __future__ import annotations
 
 import json
 import subprocess
+import tarfile
 from pathlib import Path
 
 import numpy as np
@@ -95,3 +98,44 @@ def test_node_cli_refuses_bad_flags_by_name(node_modules, flags, message):
     done = run_demo(None, *flags)
     assert done.returncode == 2, done.stderr
     assert message in done.stderr and done.stdout == ""
+
+
+@pytest.fixture(scope="module")
+def packed_install(node_modules, tmp_path_factory):
+    """`npm pack` of client/node, installed with `npm install TARBALL` into an empty folder."""
+    packs = tmp_path_factory.mktemp("pack")
+    done = subprocess.run(["npm", "pack", "--pack-destination", str(packs), "--loglevel=error"], cwd=NODE_DIR,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    (tarball,) = packs.glob("slotvla-client-node-*.tgz")
+    assert not (NODE_DIR / "proto").exists()  # postpack removed the copy; the repository keeps one proto
+    app = tmp_path_factory.mktemp("app")
+    done = subprocess.run(["npm", "install", str(tarball), "--no-audit", "--no-fund", "--loglevel=error"], cwd=app,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return tarball, app
+
+
+def test_packed_package_carries_the_proto_and_only_the_client(packed_install):
+    tarball, _ = packed_install
+    with tarfile.open(tarball) as tar:
+        names = set(tar.getnames())
+        bundled = tar.extractfile("package/proto/slotvla/v1/policy.proto").read()
+    assert names == {"package/package.json", "package/policy_client.js", "package/episode_demo.js",
+                     "package/proto/slotvla/v1/policy.proto"}
+    assert bundled == (ROOT / "proto" / "slotvla" / "v1" / "policy.proto").read_bytes()
+
+
+def test_packed_package_runs_an_episode_from_an_empty_folder(packed_install, server):
+    _, app = packed_install
+    installed = app / "node_modules" / "slotvla-client-node"
+    assert (installed / "proto" / "slotvla" / "v1" / "policy.proto").exists()
+    assert not (app / "proto").exists()  # ../../proto from the installed package: nothing to fall back on
+    done = run_demo(server, "--steps", "3", "--seed", "3", "--token", TOKEN, cwd=app,
+                    demo=str(app / "node_modules" / ".bin" / "slotvla-episode-demo"))
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert result["steps"] == 3 and len(result["actions"]) == 3 and len(result["actions"][0]) == 7
+    # the same episode through the repository's copy of the client: the same actions
+    here = json.loads(run_demo(server, "--steps", "3", "--seed", "3", "--token", TOKEN).stdout)
+    np.testing.assert_allclose(np.asarray(result["actions"]), np.asarray(here["actions"]), atol=1e-6)

@@ -1,7 +1,9 @@
 'use strict';
 /**
  * Node.js client of slotvla.v1.PolicyService, built from proto/slotvla/v1/policy.proto at run time
- * (no generated code): the proto stays the one source of truth for every language.
+ * (no generated code): the proto stays the one source of truth for every language. The packed package
+ * carries its own copy of the proto (copied in at `npm pack`); inside the repository the client reads
+ * the repository's.
  *
  *   const { PolicyClient } = require('./policy_client');
  *   const client = new PolicyClient('localhost:50051', { token, timeoutMs: 10000 });
@@ -15,8 +17,20 @@ const path = require('path');
 const grpc = require('@grpc/grpc-js');
 const protoLoader = require('@grpc/proto-loader');
 
-const PROTO_ROOT = path.resolve(__dirname, '..', '..', 'proto');
+const fs = require('fs');
+
 const PROTO_FILE = 'slotvla/v1/policy.proto';
+// next to this file first (an installed package), then the repository's proto/ (client/node in a checkout)
+const PROTO_ROOTS = [path.join(__dirname, 'proto'), path.resolve(__dirname, '..', '..', 'proto')];
+
+function findProtoRoot() {
+  const root = PROTO_ROOTS.find((dir) => fs.existsSync(path.join(dir, PROTO_FILE)));
+  if (root === undefined) {
+    throw new Error(`${PROTO_FILE} is in none of ${PROTO_ROOTS.join(', ')}: install the packed package (npm pack) or run from the repository`);
+  }
+  return root;
+}
+const PROTO_ROOT = findProtoRoot();
 
 function loadService() {
   const definition = protoLoader.loadSync(PROTO_FILE, {
