@@ -149,9 +149,16 @@ class ThreadWorker:
 
 
 class _RayWorkerActor:
-    """The same worker loop, on a thread of a Ray actor; the scheduler talks to it in JSON strings."""
+    """The same worker loop, on a thread of a Ray actor; the scheduler talks to it in JSON strings.
+
+    Each result record is stamped with the Ray node that ran it (`node_id`, `node_ip`), so a run over
+    a cluster shows where every episode went.
+    """
 
     def __init__(self, cfg_json: str, worker_id: int):
+        import ray
+
+        self.node = {"node_id": ray.get_runtime_context().get_node_id(), "node_ip": ray.util.get_node_ip_address()}
         self.inbox: queue.Queue = queue.Queue()
         self.outbox: queue.Queue = queue.Queue()
         mailbox = QueueMailbox(self.inbox, self.outbox)
@@ -169,6 +176,9 @@ class _RayWorkerActor:
         out.extend(_drain(self.outbox))
         if not out and not self.thread.is_alive():
             out.append({"type": "fatal", "error": "worker thread in the Ray actor ended"})
+        for m in out:
+            if m["type"] == "result":
+                m["record"].update(self.node)
         return [json.dumps(m) for m in out]
 
 
@@ -186,13 +196,17 @@ def connect_ray(address: str, num_cpus: int | None = None) -> None:
 
 
 class RayWorker:
-    """A worker as a Ray actor (one CPU); crashes surface as RayActorError and count as a dead worker."""
+    """A worker as a Ray actor (one CPU); crashes surface as RayActorError and count as a dead worker.
+
+    Actors are spread over the cluster's nodes (Ray's default fills the local node to half its CPUs
+    first): each runs simulators flat out, so two on one node share its cores while another node idles.
+    """
 
     def __init__(self, cfg: WorkerConfig, worker_id: int):
         import ray
 
         self.ray = ray
-        actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_RayWorkerActor)
+        actor_cls = ray.remote(num_cpus=1, max_restarts=0, scheduling_strategy="SPREAD")(_RayWorkerActor)
         self.actor = actor_cls.remote(cfg.to_json(), worker_id)
         self._pending: Any = None
         self._dead: str | None = None
