@@ -1,4 +1,4 @@
-"""`slotvla eval --ray ADDRESS` over a real Ray cluster of two nodes (two `ray start`s on this machine):
+"""`slotvla eval --ray auto` over a real Ray cluster of two nodes (two `ray start`s on this machine):
 the workers run on both nodes and the episode records equal a local run's, timing aside.
 
 The nodes sit on loopback addresses 127.0.0.2 and 127.0.0.3 (Ray rewrites 127.0.0.1 into the machine's
@@ -96,25 +96,23 @@ def _raylet_failures(temp_dir: str) -> str:
     return "\n".join(lines[-10:])
 
 
-def _wait_for_nodes(address: str, env: dict, n: int, nodes: list[subprocess.Popen], temp_dir: str,
-                    timeout_s: float = 240.0) -> None:
-    code = ("import sys, ray; ray.init(address=sys.argv[1], log_to_driver=False);"
-            "print(sum(1 for x in ray.nodes() if x['Alive']))")
+class NodeDidNotStart(AssertionError):
+    """`ray start` exited before its node was up."""
+
+
+def _wait_started(proc: subprocess.Popen, log: Path, temp_dir: str, timeout_s: float = 300.0) -> None:
+    """Until `ray start` says its node is up (registered with the GCS). Reads its log: polling with a
+    Ray driver would load the very machine whose agents are being waited for."""
     deadline = time.monotonic() + timeout_s
-    last = ""
     while time.monotonic() < deadline:
-        for proc, log in zip(nodes, ("head.log", "node.log"), strict=False):
-            if proc.poll() is not None:
-                tail = (Path(temp_dir) / log).read_text(errors="replace")[-1500:]
-                raise AssertionError(f"`ray start` ({log}) exited with {proc.returncode}:\n{tail}\n"
-                                     + _raylet_failures(temp_dir))
-        r = subprocess.run([sys.executable, "-c", code, address], env=env, capture_output=True, text=True,
-                           timeout=120)
-        last = r.stdout.strip() or r.stderr[-500:]
-        if r.returncode == 0 and last == str(n):
+        if "Ray runtime started" in log.read_text(errors="replace"):
             return
-        time.sleep(3)
-    raise AssertionError(f"the Ray cluster at {address} never had {n} live nodes: {last}")
+        if proc.poll() is not None:
+            tail = log.read_text(errors="replace")[-1500:]
+            raise NodeDidNotStart(f"`ray start` ({log.name}) exited with {proc.returncode}:\n{tail}\n"
+                                  + _raylet_failures(temp_dir))
+        time.sleep(1)
+    raise AssertionError(f"`ray start` ({log.name}) did not start its node in {timeout_s:.0f} s")
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +120,7 @@ def ray_cluster():
     """A head on HEAD_IP and a second node on WORKER_IP, 2 CPUs and a resource of its own each."""
     temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's unix sockets live under it
     # On a loaded machine a node's agents and its registration can take longer than Ray's 30 s waits,
-    # after which the raylet kills its node: give both two minutes.
+    # after which the raylet kills its node: two minutes where Ray lets us set it.
     env = dict(os.environ, RAY_AUTH_TOKEN=secrets.token_hex(32), RAY_USAGE_STATS_ENABLED="0",
                RAY_agent_register_timeout_ms="120000", RAY_raylet_start_wait_time_s="120")
     port = _free_port(HEAD_IP)
@@ -134,11 +132,18 @@ def ray_cluster():
                           "--ray-client-server-port", str(_free_port(HEAD_IP)), *_agent_ports(HEAD_IP), *common],
                          env, Path(temp_dir) / "head.log")]
     try:
-        _wait_for_nodes(address, env, 1, nodes, temp_dir)
-        nodes.append(_start_node(["--address", address, "--node-ip-address", WORKER_IP,
-                                  "--resources", json.dumps({"slotvla_second": 1}), *_agent_ports(WORKER_IP),
-                                  *common], env, Path(temp_dir) / "node.log"))
-        _wait_for_nodes(address, env, 2, nodes, temp_dir)
+        _wait_started(nodes[0], Path(temp_dir) / "head.log", temp_dir)
+        for attempt in range(2):  # a raylet that timed out waiting for its agents: once more
+            log = Path(temp_dir) / f"node{attempt}.log"
+            nodes.append(_start_node(["--address", address, "--node-ip-address", WORKER_IP,
+                                      "--resources", json.dumps({"slotvla_second": 1}), *_agent_ports(WORKER_IP),
+                                      *common], env, log))
+            try:
+                _wait_started(nodes[-1], log, temp_dir)
+                break
+            except NodeDidNotStart:
+                if attempt == 1:
+                    raise
         yield address, env
     finally:
         for proc in reversed(nodes):
@@ -163,7 +168,8 @@ def _without_timing(records: list[dict]) -> list[dict]:
 
 def test_two_node_ray_eval_uses_both_nodes_and_matches_a_local_run(ray_cluster, tmp_path):
     address, env = ray_cluster
-    ray_summary, on_ray = _eval(tmp_path / "ray", env, "--ray", address)
+    # `auto` as on a cluster's node: RAY_ADDRESS names the head (else Ray looks for a local head)
+    ray_summary, on_ray = _eval(tmp_path / "ray", dict(env, RAY_ADDRESS=address), "--ray", "auto")
     # one actor per node (RayWorker asks for SPREAD placement)
     assert {r["node_ip"] for r in on_ray} == {HEAD_IP, WORKER_IP}
     assert len({r["node_id"] for r in on_ray}) == 2
