@@ -1,7 +1,7 @@
 """Server reflection under both names tools ask for: `grpc.reflection.v1` and `grpc.reflection.v1alpha`.
 
-grpcio-reflection (1.85, the newest) implements only v1alpha, and tools that speak v1 (grpc-java's
-and grpc-go's clients, newer grpcurl and Postman) get UNIMPLEMENTED from it. v1 is the same protocol
+grpcio-reflection (1.85, the newest) implements only v1alpha, and tools that ask only for v1 get
+UNIMPLEMENTED from it (grpc-java has deprecated v1alpha). v1 is the same protocol
 renamed: its messages have the same fields under the same numbers, so the one v1alpha servicer
 answers v1 calls byte for byte once it is registered under the v1 method name as well.
 """
