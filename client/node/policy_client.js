@@ -13,11 +13,10 @@
  *
  * Images are upright RGB, row-major (H, W, 3) bytes (Buffer or Uint8Array), sent as RAW_RGB8.
  */
+const fs = require('fs');
 const path = require('path');
 const grpc = require('@grpc/grpc-js');
 const protoLoader = require('@grpc/proto-loader');
-
-const fs = require('fs');
 
 const PROTO_FILE = 'slotvla/v1/policy.proto';
 // next to this file first (an installed package), then the repository's proto/ (client/node in a checkout)
