@@ -2,9 +2,10 @@
 the workers run on both nodes and the episode records equal a local run's, timing aside.
 
 The nodes sit on loopback addresses 127.0.0.2 and 127.0.0.3 (Ray rewrites 127.0.0.1 into the machine's
-network address), each with its own resources, in a private temp dir so that no other Ray instance on
-the machine finds or joins them, with token authentication (Ray's default) on. Cost: about 30 s to
-start the two nodes and a minute per 2-episode run of the scripted expert.
+network address), each with its own resources, in a private temp dir (so a plain `ray.init()` elsewhere
+on the machine, as `--ray local` does, does not join them), with token authentication (Ray's default)
+on. Cost, measured on the 2-core development machine at a load of 14: 54 s to start the two nodes,
+226 s for the two 2-episode runs of the scripted expert (Ray's and the local one).
 """
 
 from __future__ import annotations
