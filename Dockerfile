@@ -6,9 +6,10 @@
 #                 (a base image that already has a CUDA build of torch and Python >= 3.11; the torch
 #                 step below then keeps it) and run with `--gpus all -e SLOTVLA_DEVICE=cuda`.
 # Run:            docker run --rm -p 50051:50051 -p 9090:9090 \
-#                   -v "$PWD/checkpoints/orc_tiny:/models/checkpoint:ro" slotvla-serve
+#                   -v "$PWD/checkpoints/slotvla-orc-tiny:/models/checkpoint:ro" slotvla-serve
 # Settings are flags after the image name or SLOTVLA_* variables (-e SLOTVLA_TOKEN=..., see
-# server/slotvla_server/settings.py).
+# server/slotvla_server/settings.py); the health check follows either (it reads the ready file).
+# Built, run and checked end to end by deploy/container/smoke.sh (podman or Docker; docs/deploy.md).
 ARG BASE_IMAGE=python:3.11-slim
 FROM ${BASE_IMAGE}
 
@@ -24,7 +25,8 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     SLOTVLA_HOST=0.0.0.0 \
     SLOTVLA_PORT=50051 \
     SLOTVLA_METRICS_PORT=9090 \
-    SLOTVLA_CHECKPOINT=/models/checkpoint
+    SLOTVLA_CHECKPOINT=/models/checkpoint \
+    SLOTVLA_READY_FILE=/tmp/slotvla-ready.json
 
 WORKDIR /opt/slotvla
 
@@ -45,7 +47,9 @@ RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin slotvla
 USER slotvla
 
 EXPOSE 50051 9090
-# SERVING only once the checkpoint is loaded and warmed up (the health service says so)
+# SERVING only once the checkpoint is loaded and warmed up (the health service says so). The server
+# writes SLOTVLA_READY_FILE (its bound port and TLS certificate) then, so `--port N` or `--tls-cert`
+# after the image name is followed too; before the file exists the check fails.
 HEALTHCHECK --interval=15s --timeout=5s --start-period=120s --retries=3 \
     CMD ["python", "-m", "slotvla_server.healthcheck"]
 ENTRYPOINT ["slotvla", "serve"]

@@ -61,3 +61,15 @@ def test_copied_paths_exist_and_are_not_docker_ignored():
             assert not any(fnmatch.fnmatch(src, pat) for pat in ignored), f"COPY {src} but .dockerignore drops it"
     for heavy in (".venv", ".git", "**/node_modules", "data", "results", "checkpoints"):
         assert heavy in ignored, f".dockerignore should keep {heavy} out of the build context"
+
+
+def test_healthcheck_reads_the_ready_file_the_server_writes():
+    # flags after the image name (`--port 46430`) change where the server listens; the health check
+    # learns it from the ready file, whose path both read from the same variable
+    env = " ".join(rest for word, rest in instructions() if word == "ENV")
+    assert re.search(r"SLOTVLA_READY_FILE=/\S+", env)
+
+
+def test_the_run_example_mounts_a_committed_checkpoint():
+    mounts = re.findall(r'\$PWD/(\S+?):/models/checkpoint', (ROOT / "Dockerfile").read_text())
+    assert mounts and all((ROOT / m / "config.json").exists() for m in mounts), mounts

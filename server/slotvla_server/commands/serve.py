@@ -1,7 +1,10 @@
 """`slotvla serve`: load a checkpoint and serve it over gRPC until SIGTERM/SIGINT (then drain).
 
 Flags override `SLOTVLA_*` environment variables, which override the defaults (see
-slotvla_server.settings). Logs go to stderr; `--ready-file` gets one JSON object once SERVING.
+slotvla_server.settings). Logs go to stderr; `--ready-file` (or `SLOTVLA_READY_FILE`) gets one JSON
+object once SERVING: the address actually bound and whether it is TLS, which is what
+`python -m slotvla_server.healthcheck` reads, so a container's health check follows the port and TLS
+however they were given (flags after the image name or the environment).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 HELP = "serve a checkpoint over gRPC (stateful episodes, dynamic batching, health, metrics)"
 
@@ -47,7 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=argparse.SUPPRESS,
         help="run a lone episode's steps on the model thread too [SLOTVLA_INLINE_LONE_STEPS=false]",
     )
-    parser.add_argument("--ready-file", default=None, help="write {port, metrics_port, pid} as JSON here once SERVING")
+    parser.add_argument(
+        "--ready-file",
+        default=os.environ.get("SLOTVLA_READY_FILE") or None,
+        help="write {port, host, tls_cert, metrics_port, pid} as JSON here once SERVING [SLOTVLA_READY_FILE]",
+    )
 
 
 def settings_from(args: argparse.Namespace):
@@ -61,6 +69,18 @@ def settings_from(args: argparse.Namespace):
     return ServerSettings(**given)
 
 
+def ready_record(settings, port: int, metrics_port: int | None) -> dict:
+    """What the ready file says: where the server listens and how to reach it (healthcheck reads it)."""
+    cert = settings.tls_cert
+    return {
+        "port": port,
+        "host": settings.host,
+        "tls_cert": str(Path(cert).resolve()) if cert is not None else None,
+        "metrics_port": metrics_port,
+        "pid": os.getpid(),
+    }
+
+
 async def _serve(settings, ready_file: str | None) -> None:
     import asyncio
     import logging
@@ -70,6 +90,8 @@ async def _serve(settings, ready_file: str | None) -> None:
     from slotvla_server.app import PolicyServer
 
     log = logging.getLogger("slotvla_server")
+    if ready_file and os.path.exists(ready_file):
+        os.remove(ready_file)  # left by an earlier run (a restarted container): not this server's address
     if settings.torch_threads:
         import torch
 
@@ -90,7 +112,7 @@ async def _serve(settings, ready_file: str | None) -> None:
     if ready_file:
         tmp = f"{ready_file}.tmp"
         with open(tmp, "w") as f:
-            json.dump({"port": server.port, "metrics_port": server.metrics_port, "pid": os.getpid()}, f)
+            json.dump(ready_record(settings, server.port, server.metrics_port), f)
         os.replace(tmp, ready_file)  # atomic: a reader never sees half a file
     await server.wait_stopped()
 
