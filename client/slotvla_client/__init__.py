@@ -11,9 +11,11 @@ from .client import Episode, PolicyClient
 from .errors import PolicyError
 from .images import encode_image, encode_observation
 from .results import ActResult, Explanation
+from .routing import EPISODE_KEY
 from .streamed import StreamedEpisode
 
 __all__ = [
+    "EPISODE_KEY",
     "ActResult",
     "Episode",
     "Explanation",

@@ -6,7 +6,8 @@ here, so a retry reopens the same episode; a retried `Act` re-sends the same ste
 answers from its cache without advancing the episode; `EndEpisode` and `GetModelInfo` change nothing
 twice. gRPC channels do not survive a fork: make the client inside the process that uses it.
 `stream_episode` sends an episode's steps on one `StreamEpisode` call instead: cheaper per step, one
-deadline for the episode and no retries (slotvla_client.streamed).
+deadline for the episode and no retries (slotvla_client.streamed). Every call of an episode carries
+its id as `slotvla-episode` metadata, so a load balancer can keep it on one replica (routing.py).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from ._proto import policy_pb2_grpc as pb_grpc
 from .errors import PolicyError
 from .images import act_request
 from .results import ActResult
+from .routing import with_episode
 from .streamed import StreamedEpisode
 
 T = TypeVar("T")
@@ -80,12 +82,14 @@ class PolicyClient:
 
     # -- plumbing -----------------------------------------------------------------------------------
 
-    def _call(self, method: Callable[..., T], request, retry: bool = True) -> T:
-        """One unary call with the deadline and token; UNAVAILABLE retried with backoff if `retry`."""
+    def _call(self, method: Callable[..., T], request, retry: bool = True, episode_id: str | None = None) -> T:
+        """One unary call with the deadline and token (and `episode_id`'s routing key); UNAVAILABLE
+        retried with backoff if `retry`."""
         attempts = 1 + (self.retries if retry else 0)
+        metadata = with_episode(self._metadata, episode_id) if episode_id else self._metadata
         for attempt in range(attempts):
             try:
-                return method(request, timeout=self.timeout_s, metadata=self._metadata)
+                return method(request, timeout=self.timeout_s, metadata=metadata)
             except grpc.RpcError as exc:
                 code, details = PolicyError.status_of(exc)
                 # After a lost connection the first attempt may still be computing on the server: the
@@ -119,12 +123,13 @@ class PolicyClient:
         return StreamedEpisode(self, self._start(instruction, seed, episode_id), deadline_s)
 
     def _start(self, instruction: str, seed: int | None, episode_id: str | None) -> pb.StartEpisodeResponse:
-        # the id is made here, so a retried StartEpisode reopens the same episode
+        # the id is made here, so a retried StartEpisode reopens the same episode, and a balancer routes
+        # this first call by it to where the episode's later calls go
         episode_id = episode_id or uuid.uuid4().hex
         request = pb.StartEpisodeRequest(instruction=instruction, episode_id=episode_id)
         if seed is not None:
             request.seed = int(seed)
-        return self._call(self._stub.StartEpisode, request)
+        return self._call(self._stub.StartEpisode, request, episode_id=episode_id)
 
     def wait_until_ready(self, timeout_s: float = 30.0) -> None:
         """Block until the channel connects (raises PolicyError UNAVAILABLE after `timeout_s`)."""
@@ -169,7 +174,7 @@ class Episode:
             raise PolicyError(grpc.StatusCode.FAILED_PRECONDITION, f"episode {self.episode_id} was ended")
         request = act_request(self.episode_id, self.step, images, proprio, explain, encoding, jpeg_quality)
         t0 = time.perf_counter()
-        response = self._client._call(self._client._stub.Act, request)
+        response = self._client._call(self._client._stub.Act, request, episode_id=self.episode_id)
         result = ActResult.from_proto(response, (time.perf_counter() - t0) * 1e3)
         self.step += 1
         return result
@@ -182,7 +187,9 @@ class Episode:
         try:
             return int(
                 self._client._call(
-                    self._client._stub.EndEpisode, pb.EndEpisodeRequest(episode_id=self.episode_id)
+                    self._client._stub.EndEpisode,
+                    pb.EndEpisodeRequest(episode_id=self.episode_id),
+                    episode_id=self.episode_id,
                 ).steps
             )
         except PolicyError as exc:

@@ -29,6 +29,7 @@ from ._proto import policy_pb2 as pb
 from .errors import PolicyError
 from .images import act_request
 from .results import ActResult
+from .routing import with_episode
 
 if TYPE_CHECKING:
     from .client import PolicyClient
@@ -50,7 +51,7 @@ class StreamedEpisode:
         # gRPC reads the requests on its own thread, from this blocking iterator
         self._requests: queue.SimpleQueue = queue.SimpleQueue()
         self._responses = client._stub.StreamEpisode(
-            iter(self._requests.get, _END), timeout=deadline_s, metadata=client._metadata
+            iter(self._requests.get, _END), timeout=deadline_s, metadata=with_episode(client._metadata, self.episode_id)
         )
         # dropped without end(): the call is cancelled by gRPC, and its request thread must not wait forever
         weakref.finalize(self, self._requests.put, _END)
@@ -113,7 +114,11 @@ class StreamedEpisode:
             # the server learns which episode a stream carries from its first step: none was answered, so
             # end the episode by name (a first step that failed may have ended it already)
             with contextlib.suppress(PolicyError):
-                self._client._call(self._client._stub.EndEpisode, pb.EndEpisodeRequest(episode_id=self.episode_id))
+                self._client._call(
+                    self._client._stub.EndEpisode,
+                    pb.EndEpisodeRequest(episode_id=self.episode_id),
+                    episode_id=self.episode_id,
+                )
 
     def __enter__(self) -> StreamedEpisode:
         return self
