@@ -6,7 +6,7 @@
 name: slotvla
 
 x-replica: &replica
-  image: localhost/slotvla-serve:latest
+  image: slotvla-serve:latest  # podman finds it as localhost/slotvla-serve
   volumes:
     - ../checkpoints/slotvla-orc-tiny:/models/checkpoint:ro
   environment:
