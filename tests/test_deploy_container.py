@@ -4,9 +4,9 @@ waits for the image's own HEALTHCHECK to pass, steps a 5-step episode from the h
 client, sends SIGTERM and checks a clean exit. The script asserts each step; this test runs it, checks
 what it reports and that it left no container or image behind.
 
-Budget (docs/deploy.md): about 10 minutes and 3 GB of /var/lib/containers on a first run on the 2-core
-CI machine (apt packages, the 245 MB base image, the ~1.2 GB image and its build layers); the base image
-stays for the next run, the built image is removed."""
+Budget (docs/deploy.md), first run on a 2-core machine: at most ~15 minutes (apt ~1, base image ~4, build
+3-9, run ~1) and a peak of ~5 GB under /var/lib/containers during the build; afterwards only the 245 MB
+base image stays (for the next run), the built image is removed."""
 
 from __future__ import annotations
 

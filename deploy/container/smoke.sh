@@ -7,8 +7,9 @@
 # Environment: ENGINE=docker|podman, IMAGE (slotvla-serve:smoke), CHECKPOINT (checkpoints/slotvla-orc-tiny),
 # PORT (the host's gRPC port; a free one by default), PYTHON (a host Python with grpcio, protobuf and
 # numpy; the client is taken from client/), KEEP_IMAGE=1 keeps the image, TORCH_WHEEL (a CPU torch wheel
-# for the build; podman only). The last line printed is one JSON object: build_s, image_bytes,
-# serving_s (container start to its first passing health check), episode_steps, exit_code.
+# for the build; podman only). The last line printed is one JSON object: base_s (making the base image,
+# 0 when it was there), build_s, image_bytes, serving_s (container start to its first passing health
+# check), episode_steps, exit_code.
 #
 # What a Debian machine without registry access needs, handled here for podman:
 # - the Dockerfile's FROM (python:3.11-slim) is made with mmdebstrap and `podman import` when missing
@@ -51,6 +52,7 @@ cleanup() {
 trap cleanup EXIT
 
 build_args=()
+base_s=0  # making the base image, when it had to be made
 if [[ "$ENGINE" == podman ]]; then
     # podman's default rlimits (nofile and nproc 1048576) exceed the hard limits of a machine where
     # root lacks CAP_SYS_RESOURCE; its monitor (conmon) runs with at most 32768 processes
@@ -67,6 +69,7 @@ CONF
     if ! podman image exists "$BASE"; then
         command -v mmdebstrap >/dev/null || { say "no $BASE image and no mmdebstrap to make one"; exit 2; }
         say "making $BASE locally with mmdebstrap (Debian bookworm, python3.11)"
+        t0=$(now)
         mmdebstrap --quiet --variant=minbase --include=python3,python3-pip,python-is-python3 \
             --customize-hook='rm -f "$1"/usr/lib/python3*/EXTERNALLY-MANAGED' \
             --customize-hook='rm -rf "$1"/var/lib/apt/lists/* "$1"/var/cache/apt/*' \
@@ -74,6 +77,7 @@ CONF
         podman import --change 'ENV=PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin' \
             --change 'CMD=["python3"]' "$WORK/base.tar" "docker.io/library/$BASE" >/dev/null
         rm -f "$WORK/base.tar"
+        base_s=$(since "$t0")
     fi
     build_args+=(--pull=never --format docker)
     for ca in /etc/ssl/certs/ca-certificates.crt /etc/pki/tls/certs/ca-bundle.crt; do
@@ -81,7 +85,7 @@ CONF
     done
     wheel="${TORCH_WHEEL:-}"
     if [[ -z "$wheel" ]]; then
-        for dir in $("$PYTHON" -m pip config get global.find-links 2>/dev/null || true); do
+        for dir in ${PIP_FIND_LINKS:-} $("$PYTHON" -m pip config get global.find-links 2>/dev/null || true); do
             wheel="$(ls "${dir#file://}"/torch-*+cpu-cp311-*.whl 2>/dev/null | sort -V | tail -1 || true)"
             [[ -n "$wheel" ]] && break
         done
@@ -146,5 +150,5 @@ exit_code=$("$ENGINE" wait "$NAME" | tail -1)
 "$ENGINE" logs "$NAME" 2>&1 | tail -3 >&2
 [[ "$exit_code" == 0 ]] || { say "the server exited $exit_code after SIGTERM, expected 0"; exit 1; }
 "$ENGINE" logs "$NAME" 2>&1 | grep -q "stopped after draining" || { say "no drain in the log"; exit 1; }
-printf '{"engine": "%s", "build_s": %.1f, "image_bytes": %d, "serving_s": %.1f, "episode_steps": %d, "exit_code": %d}\n' \
-    "$ENGINE" "$build_s" "$image_bytes" "$serving_s" "$steps" "$exit_code"
+printf '{"engine": "%s", "base_s": %.1f, "build_s": %.1f, "image_bytes": %d, "serving_s": %.1f, "episode_steps": %d, "exit_code": %d}\n' \
+    "$ENGINE" "$base_s" "$build_s" "$image_bytes" "$serving_s" "$steps" "$exit_code"
