@@ -4,9 +4,9 @@ waits for the image's own HEALTHCHECK to pass, steps a 5-step episode from the h
 client, sends SIGTERM and checks a clean exit. The script asserts each step; this test runs it, checks
 what it reports and that it left no container or image behind.
 
-Budget (docs/deploy.md), first run on a 2-core machine: at most ~15 minutes (apt ~1, base image ~4, build
-3-9, run ~1) and a peak of ~5 GB under /var/lib/containers during the build; afterwards only the 245 MB
-base image stays (for the next run), the built image is removed."""
+Budget (docs/deploy.md), 2-core machine: a first run at most ~20 minutes (measured 15.6 at load 14: base
+image ~8, build ~6; apt ~1 more), 344 s with the base image present; a peak of 2.2 GB under
+/var/lib/containers during the build; afterwards only the 245 MB base image stays, the image is removed."""
 
 from __future__ import annotations
 
