@@ -4,8 +4,8 @@ waits for the image's own HEALTHCHECK to pass, steps a 5-step episode from the h
 client, sends SIGTERM and checks a clean exit. The script asserts each step; this test runs it, checks
 what it reports and that it left no container or image behind.
 
-Budget (docs/deploy.md), 2-core machine: a first run at most ~20 minutes (measured 15.6 at load 14: base
-image ~8, build ~6; apt ~1 more), 344 s with the base image present; a peak of 2.2 GB under
+Budget (docs/deploy.md), 2-core machine: a first run at most ~20 minutes (measured ~15.5 at load 14: base
+image ~8, build ~6; apt ~2 more), 344 s with the base image present; a peak of 2.2 GB under
 /var/lib/containers during the build; afterwards only the 245 MB base image stays, the image is removed."""
 
 from __future__ import annotations
