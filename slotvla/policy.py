@@ -100,6 +100,13 @@ def run_step(
     return StepOutput(bins=bins, perception=perception)
 
 
+def _flush_denormal_early(device: str | torch.device, flush: bool) -> None:
+    """Set flush-to-zero on this thread before its first parallel region: torch's OpenMP workers copy
+    the flag from it when they start, and never see a later `set_flush_denormal` (see `step`)."""
+    if flush and torch.device(device).type == "cpu":
+        torch.set_flush_denormal(True)
+
+
 class SlotVLAPolicy:
     """A SlotVLA model ready to serve: input checks, per-episode state, batched greedy steps."""
 
@@ -107,6 +114,7 @@ class SlotVLAPolicy:
         self, model: SlotVLA, device: str | torch.device = "cpu", digest: str = "", flush_denormal: bool = True
     ):
         """`flush_denormal`: on a CPU, compute denormal floats as zero during steps (see `step`)."""
+        _flush_denormal_early(device, flush_denormal)
         self.model = model.to(device).eval()
         self.flush_denormal = flush_denormal
         self.cfg: ModelConfig = model.cfg
@@ -144,6 +152,7 @@ class SlotVLAPolicy:
     ) -> SlotVLAPolicy:
         from slotvla.checkpoint import WEIGHTS_FILE, file_digest, load_checkpoint
 
+        _flush_denormal_early(device, flush_denormal)
         model = load_checkpoint(path, device)
         return cls(model, device, digest=file_digest(Path(path) / WEIGHTS_FILE), flush_denormal=flush_denormal)
 
@@ -198,7 +207,9 @@ class SlotVLAPolicy:
             # Trained weights drive some activations into denormal floats, which x86 computes far
             # slower: a step of the trained tiny ORC took 17 ms instead of 11.4. Flush them to zero (the
             # CPU's FTZ/DAZ flags are per thread, so set on the thread that steps, every step); the
-            # actions do not change (tests/test_policy.py).
+            # actions do not change (tests/test_policy.py). torch's OpenMP workers copy the flags from
+            # this thread once, when they start: a policy built on the thread that steps set them
+            # before that (`_flush_denormal_early`); another stepping thread's workers lack them.
             torch.set_flush_denormal(self.flush_denormal)
         img = torch.from_numpy(images).to(dev).permute(0, 1, 4, 2, 3).float().div_(255.0)  # (B, n_cam, 3, H, W)
         prop = torch.from_numpy(np.ascontiguousarray(proprio, dtype=np.float32)).to(dev)
