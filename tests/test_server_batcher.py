@@ -120,7 +120,7 @@ def test_bad_settings_are_refused(policy):
 
 
 @pytest.mark.parametrize("inline", [True, False])
-def test_a_lone_episode_steps_on_the_loop_thread_only_when_inline_is_on(policy, inline):
+def test_a_lone_episode_skips_the_queue_only_when_inline_is_on(policy, inline):
     state = policy.new_episode("open the drawer", 0)
     obs = [inputs(policy, 40 + k) for k in range(3)]
     ref_state, ref_actions = state, []
@@ -131,8 +131,8 @@ def test_a_lone_episode_steps_on_the_loop_thread_only_when_inline_is_on(policy, 
 
     async def go():
         s, actions = state, []
-        for images, proprio in obs:
-            out = await batcher.submit(s, images, proprio)
+        for images, proprio in obs:  # as the service calls it
+            out = batcher.step_now(s, images, proprio) or await batcher.submit(s, images, proprio)
             s, actions = out.state, [*actions, out.action]
         return actions
 
@@ -141,16 +141,57 @@ def test_a_lone_episode_steps_on_the_loop_thread_only_when_inline_is_on(policy, 
     np.testing.assert_allclose(np.stack(actions), np.stack(ref_actions), atol=1e-5)
 
 
-def test_steps_go_to_the_model_thread_when_other_episodes_are_active(policy):
+def test_steps_go_through_the_queue_when_other_episodes_are_active(policy):
     states = [policy.new_episode("open the drawer", i) for i in range(2)]
     obs = [inputs(policy, 50 + i) for i in range(2)]
     batcher = DynamicBatcher(policy, max_batch=8, max_delay_s=0.0, expected=lambda: 2)
 
     async def go():
-        return await asyncio.gather(*(batcher.submit(s, *o) for s, o in zip(states, obs, strict=True)))
+        declined = batcher.step_now(states[0], *obs[0])
+        return declined, await asyncio.gather(*(batcher.submit(s, *o) for s, o in zip(states, obs, strict=True)))
 
-    asyncio.run(_with_batcher(batcher, go))
-    assert batcher.inline_steps == 0
+    declined, outs = asyncio.run(_with_batcher(batcher, go))
+    assert declined is None and batcher.inline_steps == 0
+    assert [o.batch_size for o in outs] == [2, 2]
+
+
+class ThreadRecordingPolicy:
+    """The real policy, noting which OS thread each model call ran on."""
+
+    def __init__(self, policy) -> None:
+        self.policy, self.threads = policy, []
+
+    def step(self, *args, **kwargs):
+        self.threads.append(threading.get_ident())
+        return self.policy.step(*args, **kwargs)
+
+    def new_episode(self, *args):
+        self.threads.append(threading.get_ident())
+        return self.policy.new_episode(*args)
+
+
+@pytest.mark.parametrize("model_thread", [False, True])
+def test_every_model_call_runs_on_one_thread_the_loop_s_unless_a_model_thread_is_asked_for(policy, model_thread):
+    """torch's OpenMP pool is per calling thread: two stepping threads would start two teams."""
+    recording = ThreadRecordingPolicy(policy)
+    active = {"n": 1}
+    batcher = DynamicBatcher(
+        recording, max_batch=8, max_delay_s=0.01, expected=lambda: active["n"], model_thread=model_thread
+    )
+
+    async def go():
+        state = await batcher.run(recording.new_episode, "open the drawer", 0)
+        lone = batcher.step_now(state, *inputs(policy, 70)) or await batcher.submit(state, *inputs(policy, 70))
+        active["n"] = 3
+        states = [await batcher.run(recording.new_episode, "open the drawer", i) for i in (1, 2)]
+        batch = await asyncio.gather(*(batcher.submit(s, *inputs(policy, 71 + i)) for i, s in enumerate(states)))
+        return threading.get_ident(), lone, batch
+
+    loop_thread, lone, batch = asyncio.run(_with_batcher(batcher, go))
+    assert len(recording.threads) == 5 and len(set(recording.threads)) == 1
+    assert (recording.threads[0] == loop_thread) is not model_thread
+    assert lone.batch_size == 1 and [o.batch_size for o in batch] == [2, 2]
+    assert batcher.inline_steps == (0 if model_thread else 1)
 
 
 def test_step_now_runs_a_lone_episode_at_once_and_declines_when_it_could_batch(policy):
@@ -176,52 +217,6 @@ def test_step_now_runs_a_lone_episode_at_once_and_declines_when_it_could_batch(p
     assert out.queue_ms < 5.0 and out.inference_ms > 0
     assert declined_for_company is None
     assert sizes == [1] and batcher.inline_steps == 1
-
-
-def test_no_step_runs_on_the_loop_thread_while_the_model_thread_is_busy(policy):
-    """Not through step_now, not through the batching loop, and not after the busy job's caller left."""
-    state = policy.new_episode("open the drawer", 0)
-    images, proprio = inputs(policy, 62)
-    batcher = DynamicBatcher(policy, max_batch=8, max_delay_s=30.0, expected=lambda: 1)
-
-    async def until_free():
-        for _ in range(500):
-            if batcher.step_now(state, images, proprio) is not None:
-                return True
-            await asyncio.sleep(0.01)
-        return False
-
-    async def go():
-        gate = threading.Event()
-        running = asyncio.ensure_future(batcher.run(gate.wait, 30))  # the model thread is busy until set
-        await asyncio.sleep(0)
-        declined = batcher.step_now(state, images, proprio)
-        queued = asyncio.ensure_future(batcher.submit(state, images, proprio))
-        await asyncio.sleep(0.05)  # the batching loop has taken the call by now
-        inline_while_busy = batcher.inline_steps
-        gate.set()
-        queued_out, _ = await queued, await running
-
-        gate.clear()
-        started = threading.Event()
-
-        def job():
-            started.set()
-            gate.wait(30)
-
-        left = asyncio.ensure_future(batcher.run(job))
-        while not started.is_set():
-            await asyncio.sleep(0.001)
-        left.cancel()  # its caller went away; the thread still runs the job
-        await asyncio.sleep(0.05)
-        declined_after_cancel = batcher.step_now(state, images, proprio)
-        gate.set()
-        return declined, inline_while_busy, queued_out, declined_after_cancel, await until_free()
-
-    declined, inline_while_busy, queued_out, declined_after_cancel, freed = asyncio.run(_with_batcher(batcher, go))
-    assert declined is None and inline_while_busy == 0
-    assert queued_out.batch_size == 1 and batcher.inline_steps == 1  # only the step after the gate opened
-    assert declined_after_cancel is None and freed
 
 
 def test_step_now_is_off_without_inline_steps_and_needs_a_started_batcher(policy):

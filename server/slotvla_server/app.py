@@ -52,6 +52,8 @@ class PolicyServer:
             expected=lambda: self.store.active(ACTIVE_WINDOW_S),
             on_batch=lambda size, seconds: self.metrics.batch_size.observe(size),
             inline_lone_steps=s.inline_lone_steps,
+            # a CPU's cores belong to the step while it runs; a GPU step leaves the loop free meanwhile
+            model_thread=s.device != "cpu",
         )
         self.info = model_info(
             policy.spec,

@@ -2,18 +2,21 @@
 
 A batch closes when it holds `max_batch` calls, when every recently active episode is already in it
 (waiting longer could not add anyone: a lone episode is not delayed), or `max_delay_s` after its
-first call arrived. The model step runs on one dedicated thread (torch releases the GIL inside its
-kernels), so the event loop keeps accepting calls, and the next batch fills while this one computes.
-Episodes at different steps share a batch; the policy treats each row on its own.
+first call arrived. Episodes at different steps share a batch; the policy treats each row on its own.
 
-A lone episode's step (nobody else recently active, nothing queued, the model thread free) runs
-right away on the event loop thread, inside the caller's own coroutine, when `inline_lone_steps` is on
-(`step_now`). With no one to batch with, the queue, the batching task, the future and the two thread
-hand-offs cost latency (each hand-off wakes a sleeping thread, and each trip through the event loop
-polls gRPC's completion queue: 0.1-0.3 ms apiece on a VM) and buy nothing. A call that arrives
-meanwhile waits for that one step, as it would wait for the busy model thread. Nothing steps on the
-loop thread while the model thread is busy (a batch, or an instruction being encoded), so the two never
-run the model at once.
+Every model call (steps, instruction encoding, warm-up) runs on ONE OS thread, always the same: on a
+CPU the event loop's own thread, with a `model_thread` (for a GPU) one dedicated thread. Never both.
+torch's OpenMP pool belongs to the thread that calls it: a second calling thread gets a second team
+of workers, and with more OpenMP threads than cores libgomp cuts its spin-wait from 300,000 to 100
+spins, so every parallel region of the step puts its workers to sleep and wakes them again (a futex
+round trip through the hypervisor on a VM). That made a served step 4x slower than the same step in
+a plain loop when lone steps ran on the loop thread and batches on a model thread. On a CPU the step
+also has the cores to itself: while it runs, the loop thread does not decode the next calls beside
+the OpenMP team (gRPC's own threads still take them in; they are decoded as soon as the step ends).
+
+A lone episode's step (nobody else recently active, nothing queued) runs right away inside the
+caller's own coroutine when `inline_lone_steps` is on (`step_now`): with no one to batch with, the
+queue, the batching task and the future cost latency and buy nothing.
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ class _Item:
 
 
 class DynamicBatcher:
-    """Gathers `submit` calls into `policy.step` calls on a single model thread."""
+    """Gathers `submit` calls into `policy.step` calls, all on one thread (see the module docstring)."""
 
     def __init__(
         self,
@@ -64,8 +67,10 @@ class DynamicBatcher:
         expected: Callable[[], int] | None = None,
         on_batch: Callable[[int, float], None] | None = None,
         inline_lone_steps: bool = True,
+        model_thread: bool = False,
     ) -> None:
-        """`expected()`: how many episodes might join now; `on_batch(size, seconds)` after each step."""
+        """`expected()`: how many episodes might join now; `on_batch(size, seconds)` after each step;
+        `model_thread`: run the model on a dedicated thread (a GPU's) instead of the event loop's."""
         if max_batch < 1:
             raise ValueError(f"max_batch is {max_batch}, expected >= 1")
         if max_delay_s < 0:
@@ -76,10 +81,9 @@ class DynamicBatcher:
         self._expected = expected or (lambda: max_batch)
         self._on_batch = on_batch
         self.inline_lone_steps = inline_lone_steps
-        self.inline_steps = 0  # model steps run on the event loop thread (lone episodes)
-        self._model_busy = 0  # jobs queued or running on the model thread (batches, `run` calls)
+        self.inline_steps = 0  # lone episodes' steps run at once by `step_now`, without the queue
         self._pending: collections.deque[_Item] = collections.deque()
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slotvla-model")
+        self._executor = ThreadPoolExecutor(1, thread_name_prefix="slotvla-model") if model_thread else None
         self._wake: asyncio.Event | None = None
         self._task: asyncio.Task | None = None
 
@@ -97,34 +101,23 @@ class DynamicBatcher:
             self._task = None
         while self._pending:
             self._pending.popleft().future.cancel()
-        self._executor.shutdown(wait=True)
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
 
     async def run(self, fn: Callable[..., Any], *args) -> Any:
-        """Run `fn(*args)` on the model thread, between batches (instruction encoding, warm-up)."""
-        return await self._on_model_thread(fn, *args)
-
-    async def _on_model_thread(self, fn: Callable[..., Any], *args) -> Any:
-        loop = asyncio.get_running_loop()
-        self._model_busy += 1
-        job = self._executor.submit(fn, *args)
-        # Counted free only once the job has really finished: a cancelled caller (a StartEpisode whose
-        # client gave up) does not stop the thread, and no inline step may run beside it meanwhile.
-        job.add_done_callback(lambda _: self._release(loop))
-        return await asyncio.wrap_future(job)
-
-    def _release(self, loop: asyncio.AbstractEventLoop) -> None:
-        with contextlib.suppress(RuntimeError):  # the loop closed before the job ended: nothing to count
-            loop.call_soon_threadsafe(self._model_done)
-
-    def _model_done(self) -> None:
-        self._model_busy -= 1
+        """Run `fn(*args)` where the model runs, between batches (instruction encoding, warm-up)."""
+        if self._executor is None:
+            return fn(*args)
+        # One worker: a job whose caller gave up (a StartEpisode whose client left) still runs to its
+        # end before the next one starts, so two never run at once.
+        return await asyncio.wrap_future(self._executor.submit(fn, *args))
 
     def step_now(self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False) -> StepOutput | None:
-        """A lone episode's step, run here and now on the event loop thread, or None (then `submit`).
+        """A lone episode's step, run here and now, or None (then `submit`).
 
-        It runs only when nobody could share its batch: inline steps are on, nothing is queued, the
-        model thread is free and no other episode is recently active. It never awaits, so a caller
-        that goes away cannot interrupt it between the step and the caller's bookkeeping.
+        It runs only when nobody could share its batch: inline steps are on, the model runs on the
+        loop thread, nothing is queued and no other episode is recently active. It never awaits, so a
+        caller that goes away cannot interrupt it between the step and the caller's bookkeeping.
         """
         if self._task is None:
             raise RuntimeError("DynamicBatcher.start() was not called")
@@ -166,33 +159,25 @@ class DynamicBatcher:
             batch = [self._pending.popleft() for _ in range(min(self.max_batch, len(self._pending)))]
             batch = [it for it in batch if not it.future.done()]  # drop calls cancelled while queued
             if batch:
-                await self._run(batch, inline=self._lone(batch))
+                await self._run(batch)
 
     def _may_step_inline(self) -> bool:
-        """A lone step may run on the loop thread now: inline steps are on, nobody else is queued or
-        expected, and the model thread is free (a step must never run beside it)."""
-        return self.inline_lone_steps and not self._pending and not self._model_busy and self._expected() <= 1
-
-    def _lone(self, batch: list[_Item]) -> bool:
-        """True when this batch (just taken off the queue) is one call that may step on the loop thread."""
-        return len(batch) == 1 and self._may_step_inline()
+        """A lone step may run at once: inline steps are on, the model runs on this (the loop) thread,
+        and nobody else is queued or expected."""
+        return self.inline_lone_steps and self._executor is None and not self._pending and self._expected() <= 1
 
     def _step(self, batch: list[_Item]):
-        """Stack the batch and run one policy step -> (StepResult, seconds); on the model or loop thread."""
+        """Stack the batch and run one policy step -> (StepResult, seconds)."""
         images = np.stack([it.images for it in batch])  # (B, n_cameras, H, W, 3) uint8
         proprio = np.stack([it.proprio for it in batch])  # (B, proprio_dim) float32
         t0 = time.perf_counter()
         result = self.policy.step([it.state for it in batch], images, proprio, explain=any(it.explain for it in batch))
         return result, time.perf_counter() - t0
 
-    async def _run(self, batch: list[_Item], inline: bool = False) -> None:
+    async def _run(self, batch: list[_Item]) -> None:
         started = time.perf_counter()
         try:
-            if inline:
-                self.inline_steps += 1
-                result, seconds = self._step(batch)
-            else:
-                result, seconds = await self._on_model_thread(self._step, batch)
+            result, seconds = await self.run(self._step, batch)
         except Exception as exc:
             if len(batch) == 1:
                 if not batch[0].future.done():
