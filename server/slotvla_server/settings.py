@@ -33,7 +33,7 @@ class ServerSettings(BaseSettings):
     tls_cert: Path | None = Field(None, description="PEM certificate chain; with tls_key, serve TLS")
     tls_key: Path | None = Field(None, description="PEM private key for tls_cert")
     grace_s: float = Field(30.0, ge=0.0, description="on SIGTERM, how long in-flight calls may still take")
-    torch_threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: torch's)")
+    torch_threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: usable cores)")
     inline_lone_steps: bool = Field(
         True, description="step a lone episode on the event loop thread (saves two thread hand-offs)"
     )

@@ -29,7 +29,7 @@ _FLAGS: list[tuple[str, str, type | None, str]] = [
     ("--tls-cert", "tls_cert", str, "PEM certificate chain (with --tls-key) [SLOTVLA_TLS_CERT]"),
     ("--tls-key", "tls_key", str, "PEM private key [SLOTVLA_TLS_KEY]"),
     ("--grace-s", "grace_s", float, "on SIGTERM, time left to in-flight calls [SLOTVLA_GRACE_S, 30]"),
-    ("--torch-threads", "torch_threads", int, "torch intra-op threads [SLOTVLA_TORCH_THREADS]"),
+    ("--torch-threads", "torch_threads", int, "torch intra-op threads [SLOTVLA_TORCH_THREADS, usable cores]"),
     ("--log-level", "log_level", str, "DEBUG, INFO, WARNING [SLOTVLA_LOG_LEVEL, INFO]"),
 ]
 
@@ -68,12 +68,13 @@ async def _serve(settings, ready_file: str | None) -> None:
 
     from slotvla.policy import SlotVLAPolicy
     from slotvla_server.app import PolicyServer
+    from slotvla_server.torch_threads import configure_torch
 
     log = logging.getLogger("slotvla_server")
-    if settings.torch_threads:
-        import torch
-
-        torch.set_num_threads(settings.torch_threads)
+    # Here, on the event loop's thread: on a CPU every model call runs on it (slotvla_server.batcher),
+    # so the policy loads on it too, and torch's one OpenMP team is the one this thread starts.
+    threads = configure_torch(settings.torch_threads)
+    log.info("torch intra-op threads: %d", threads)
     policy = SlotVLAPolicy.from_checkpoint(settings.checkpoint, device=settings.device)
     server = PolicyServer(policy, settings)
     await server.start()
