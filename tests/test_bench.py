@@ -35,8 +35,9 @@ def test_bench_writes_the_documented_json(checkpoint, tmp_path, rpc):
     r = json.loads(out.read_text())
     for key in ("episodes", "steps", "latency_ms", "throughput_steps_per_s", "inprocess_throughput_steps_per_s",
                 "serving_efficiency", "inprocess_latency_ms_p50", "mean_batch_size", "visual_tokens_per_step",
-                "gflops_per_step"):  # fmt: skip
+                "gflops_per_step", "server_step_ms_p50", "inprocess_step_ms_p50"):  # fmt: skip
         assert key in r, key
+    assert r["server_step_ms_p50"] > 0 and r["inprocess_step_ms_p50"] > 0
     # three episodes (with --stream each on its own StreamEpisode call), batched together by the server
     assert (r["episodes"], r["steps"], r["total_steps"], r["rpc"]) == (3, 4, 12, rpc)
     assert r["latency_ms"]["p50"] <= r["latency_ms"]["p90"] <= r["latency_ms"]["p99"]
@@ -92,6 +93,9 @@ def test_one_episode_bench_measures_the_gap_pairwise(checkpoint, tmp_path):
     assert pairs["gap_ms"]["p50"] <= pairs["gap_ms"]["p90"]
     # the headline gap is the pairwise one; the back-to-back difference of p50s stays beside it
     assert r["grpc_minus_inprocess_p50_ms"] == pairs["gap_ms"]["p50"]
+    # the model step alone, the server's against its in-process pair, from the same pairs
+    assert r["server_step_ms_p50"] == pairs["server_step_ms_p50"] > 0
+    assert r["inprocess_step_ms_p50"] == pairs["inprocess_latency_ms_p50"]
     assert r["grpc_minus_inprocess_p50_ms_back_to_back"] == pytest.approx(
         r["latency_ms"]["p50"] - r["inprocess_latency_ms_p50"], abs=2e-3
     )
@@ -128,6 +132,7 @@ def test_the_gap_splits_into_overhead_and_step_and_the_floor_comes_from_its_own_
     assert s["floor_phase_inprocess_latency_ms_p50"] == 12.0  # 12, 11, 13
     assert s["overhead_ms"]["p50"] == 1.75  # 14 - 12.75, 15 - 13.25, 16 - 13.25
     assert s["server_step_minus_inprocess_ms"]["p50"] == 0.5  # 0.5, 1, 0
+    assert s["server_step_ms_p50"] == 13.0  # 12.5, 13, 13
     assert s["grpc_floor_overhead_ms"]["p50"] == 1.0  # 1, 1.5, 0.5
     # p50 1.75 - 1.0; mean 1.917 - 1.0 (equal to the mean of differences, as means are)
     assert s["overhead_over_floor_ms"] == {"p50": 0.75, "mean": 0.917}

@@ -235,7 +235,8 @@ def _batches_used(batch_sizes: list[int]) -> list[int]:
 
 
 def _inprocess(policy, obs, batches: list[int], single_steps: int):
-    """(throughput over `batches` in steps/s, batch-1 latencies in ms) for the same checkpoint."""
+    """(throughput over `batches` in steps/s, batch-1 latencies in ms, each batch's step ms) for the
+    same checkpoint."""
     spec = policy.spec
     states = [policy.new_episode(INSTRUCTION, i) for i in range(len(obs))]
     cams = list(spec.cameras)
@@ -251,7 +252,7 @@ def _inprocess(policy, obs, batches: list[int], single_steps: int):
         images, proprio = batch_inputs(idx, 0)
         policy.step([states[i] for i in idx], images, proprio)
 
-    rr, total, busy = 0, 0, 0.0
+    rr, total, busy, step_ms = 0, 0, 0.0, []
     for k, b in enumerate(batches):
         idx = [(rr + j) % len(obs) for j in range(b)]
         rr = (rr + b) % len(obs)
@@ -261,6 +262,7 @@ def _inprocess(policy, obs, batches: list[int], single_steps: int):
         t0 = time.perf_counter()
         result = policy.step([states[i] for i in idx], images, proprio)
         busy += time.perf_counter() - t0
+        step_ms.append((time.perf_counter() - t0) * 1e3)
         for j, i in enumerate(idx):
             states[i] = result.states[j]
         total += b
@@ -273,7 +275,7 @@ def _inprocess(policy, obs, batches: list[int], single_steps: int):
         t0 = time.perf_counter()
         state = policy.step([state], images, proprio).states[0]
         lat.append((time.perf_counter() - t0) * 1e3)
-    return throughput, lat
+    return throughput, lat, step_ms
 
 
 def _interleaved_single(
@@ -354,6 +356,7 @@ def _interleaved_summary(pairs, floor_pairs=None) -> dict:
         "steps": len(pairs),
         "latency_ms_p50": round(float(np.percentile(rtt, 50)), 3),
         "inprocess_latency_ms_p50": round(float(np.percentile(inproc, 50)), 3),
+        "server_step_ms_p50": round(float(np.percentile([r.inference_ms for r, _ in pairs], 50)), 3),
         "gap_ms": percentiles([g - i for g, i in zip(rtt, inproc, strict=True)]),
         # the gap = the call's overhead + how much slower the server's step was than the paired one
         "overhead_ms": overhead,
@@ -513,9 +516,10 @@ def _measure(
         if policy is not None:
             log(f"[{rep + 1}/{cfg.repeats}] in-process: the same checkpoint at the batch sizes the server used")
             sizes = [r[1] for r in records]
-            one["inprocess"], one["lat1"] = _inprocess(
-                policy, obs, _batches_used(sizes), single_steps=min(cfg.steps, 100)
-            )
+            batches = _batches_used(sizes)
+            one["inprocess"], one["lat1"], steps_ms = _inprocess(policy, obs, batches, single_steps=min(cfg.steps, 100))
+            # per call, as the server's inference_ms is: a batch of b counts b times
+            one["inprocess_step_ms"] = np.repeat(steps_ms, batches).tolist()
         repeats.append(one)
     best = max(repeats, key=lambda one: one["throughput"])
     records = best["records"]
@@ -557,7 +561,14 @@ def _measure(
         inproc = max(one["inprocess"] for one in repeats)
         p50_1 = min(float(np.percentile(one["lat1"], 50)) for one in repeats)
         back_to_back_gap = result["latency_ms"]["p50"] - p50_1
+        # The model step alone, the server's (each answer's inference_ms) against the same batches
+        # in-process; with one episode the interleaved pairs below replace both.
+        server_step = float(np.percentile([r[3] for r in records], 50))
+        inprocess_step = float(np.percentile(best["inprocess_step_ms"], 50))
         result.update(
+            server_step_ms_p50=round(server_step, 3),
+            inprocess_step_ms_p50=round(inprocess_step, 3),
+            server_step_over_inprocess=round(server_step / inprocess_step, 3),
             inprocess_throughput_steps_per_s=round(inproc, 2),
             serving_efficiency=round(best["throughput"] / inproc, 3),
             # each repeat's own ratio (its two halves ran back to back, under similar load); median
@@ -585,8 +596,11 @@ def _measure(
         pairs, floor_pairs = _interleaved_single(
             client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None, cfg.stream
         )
-        result["interleaved"] = _interleaved_summary(pairs, floor_pairs)
-        result["grpc_minus_inprocess_p50_ms"] = result["interleaved"]["gap_ms"]["p50"]
+        inter = result["interleaved"] = _interleaved_summary(pairs, floor_pairs)
+        result["grpc_minus_inprocess_p50_ms"] = inter["gap_ms"]["p50"]
+        result["server_step_ms_p50"] = inter["server_step_ms_p50"]
+        result["inprocess_step_ms_p50"] = inter["inprocess_latency_ms_p50"]
+        result["server_step_over_inprocess"] = round(inter["server_step_ms_p50"] / inter["inprocess_latency_ms_p50"], 3)
     if cfg.idle_episodes:
         if pid is None:
             raise ValueError(
