@@ -26,3 +26,18 @@ def test_steady_rate_counts_only_the_window_where_all_workers_run_warm():
 def test_steady_rate_refuses_a_run_too_short_to_measure():
     with pytest.raises(ValueError, match="raise --trials"):
         steady_rate([_ep(0, 0.0, 10.0, 50), _ep(1, 0.0, 10.0, 50)], skip_first=1)
+
+
+def test_the_server_it_starts_listens_on_loopback_only(tmp_path):
+    import psutil
+    from slotvla_eval.bench_command import _server
+
+    from slotvla.cli import main
+
+    ckpt = tmp_path / "orc_tiny"
+    assert main(["init", "--variant", "orc", "--preset", "tiny", "--out", str(ckpt)]) == 0
+    with _server(str(ckpt)) as target:
+        port = int(target.rsplit(":", 1)[1])
+        listening = [c.laddr for c in psutil.net_connections("tcp") if c.status == "LISTEN" and c.laddr.port == port]
+    # gRPC may listen on an IPv6 socket, where IPv4 loopback reads ::ffff:127.0.0.1
+    assert target.startswith("127.0.0.1:") and [a.ip.removeprefix("::ffff:") for a in listening] == ["127.0.0.1"]

@@ -39,10 +39,11 @@ def _server(checkpoint: str):
 
     with tempfile.TemporaryDirectory(prefix="slotvla-bench-") as d:
         ready = os.path.join(d, "ready.json")
+        # On loopback: the benchmark's clients are on this machine, and nothing else should reach it.
         # One torch thread: the server shares the machine with the simulator workers, and torch's
         # default (a thread per core) makes the two fight over the cores (README, served vs zero).
-        cmd = [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", checkpoint, "--port", "0",
-               "--metrics-port", "-1", "--torch-threads", "1", "--ready-file", ready]
+        cmd = [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", checkpoint, "--host", "127.0.0.1",
+               "--port", "0", "--metrics-port", "-1", "--torch-threads", "1", "--ready-file", ready]
         proc = subprocess.Popen(cmd, stdout=sys.stderr, stderr=sys.stderr)
         try:
             give_up = time.monotonic() + 180
