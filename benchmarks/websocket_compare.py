@@ -1,0 +1,178 @@
+"""SlotVLA Serve against a plain websocket + msgpack policy server, same checkpoint, same client load.
+
+    python -m benchmarks.websocket_compare --checkpoint checkpoints/slotvla-orc-tiny \
+        [--clients 1,4,16] [--steps 100] [--rounds 1] [--json FILE]
+
+Starts both servers on loopback (`slotvla serve` on its defaults, `benchmarks/websocket_server.py` with
+its one torch thread), then for each load C runs C client threads in this process, one episode of
+`--steps` steps each, against the websocket server, `slotvla serve` over unary Act and over
+StreamEpisode, in turn, so the machine's drift hits all three alike. Prints calls/s (all calls over the
+wall time) and the p50 round trip side by side, and one JSON object with `--json`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import threading
+import time
+
+import msgpack
+import numpy as np
+from slotvla_client import PolicyClient
+from slotvla_server.benchmark import ChildServer, LocalServer
+from websockets.sync.client import connect
+
+INSTRUCTION = "put the black bowl on the plate"
+WARMUP_STEPS = 5
+
+
+def _frames(info, clients: int, frames: int = 8):
+    """Per client: `frames` random upright images per camera and proprio vectors, cycled over steps."""
+    rng = np.random.default_rng(0)
+    size = info.image_size
+    return [
+        [
+            (
+                {cam: rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for cam in info.cameras},
+                rng.normal(0, 0.1, info.proprio_dim).astype(np.float32),
+            )
+            for _ in range(frames)
+        ]
+        for _ in range(clients)
+    ]
+
+
+def _ws_episode(url: str, cameras, obs, steps: int, seed: int, start: threading.Barrier, lat: list[float]) -> None:
+    with connect(url, compression=None, max_size=2**24) as ws:
+        ws.send(msgpack.packb({"instruction": INSTRUCTION, "seed": seed}))
+        for k in range(WARMUP_STEPS + steps):
+            if k == WARMUP_STEPS:
+                start.wait()
+            images, proprio = obs[k % len(obs)]
+            image = np.stack([images[c] for c in cameras]).tobytes()  # (n_cameras, H, W, 3)
+            t0 = time.perf_counter()
+            ws.send(msgpack.packb({"image": image, "proprio": proprio.tobytes()}))
+            np.frombuffer(msgpack.unpackb(ws.recv())["action"], np.float32)
+            if k >= WARMUP_STEPS:
+                lat.append((time.perf_counter() - t0) * 1e3)
+
+
+def _grpc_episode(client: PolicyClient, stream: bool, obs, steps: int, seed: int, start, lat: list[float]) -> None:
+    opened = client.stream_episode if stream else client.start_episode
+    with opened(INSTRUCTION, seed=seed) as ep:
+        for k in range(WARMUP_STEPS + steps):
+            if k == WARMUP_STEPS:
+                start.wait()
+            images, proprio = obs[k % len(obs)]
+            t0 = time.perf_counter()
+            ep.act(images, proprio)
+            if k >= WARMUP_STEPS:
+                lat.append((time.perf_counter() - t0) * 1e3)
+
+
+def _load(episode, clients: int, *args) -> dict:
+    """`clients` threads each run `episode(obs_i, *args, seed, barrier, latencies)` -> calls/s and p50."""
+    *head, obs, steps = args
+    start = threading.Barrier(clients + 1)
+    lats: list[list[float]] = [[] for _ in range(clients)]
+    errors: list[BaseException] = []
+
+    def one(i: int) -> None:
+        try:
+            episode(*head, obs[i], steps, i, start, lats[i])
+        except BaseException as exc:
+            errors.append(exc)
+            start.abort()
+
+    threads = [threading.Thread(target=one, args=(i,), daemon=True) for i in range(clients)]
+    for t in threads:
+        t.start()
+    start.wait()
+    t0 = time.perf_counter()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
+    if errors:
+        raise errors[0]
+    every = [x for per in lats for x in per]
+    return {"calls_per_s": round(len(every) / wall, 1), "latency_ms_p50": round(statistics.median(every), 2)}
+
+
+def compare(checkpoint: str, clients: list[int], steps: int, rounds: int, log=print) -> dict:
+    """Both servers up, each load in turn on each -> {"clients": {C: {websocket, unary, streamed}}}."""
+    import psutil
+
+    ws = ChildServer("benchmarks.websocket_server", ["--checkpoint", checkpoint, "--port", "0"])
+    ours = LocalServer(checkpoint, [])
+    try:
+        ws.wait_ready()
+        ours.wait_ready()
+        client = PolicyClient(ours.target, timeout_s=120.0)
+        info = client.model_info()
+        url = f"ws://127.0.0.1:{ws.port}"
+        obs = _frames(info, max(clients))
+        out: dict = {"cpu_busy_percent_before": psutil.cpu_percent(interval=1.0), "steps": steps, "clients": {}}
+        for c in clients:
+            best: dict[str, dict] = {}
+            for _ in range(rounds):
+                runs = {
+                    "websocket": _load(_ws_episode, c, url, list(info.cameras), obs, steps),
+                    "slotvla_unary": _load(_grpc_episode, c, client, False, obs, steps),
+                    "slotvla_streamed": _load(_grpc_episode, c, client, True, obs, steps),
+                }
+                for name, run in runs.items():
+                    if name not in best or run["calls_per_s"] > best[name]["calls_per_s"]:
+                        best[name] = run
+            ws_rate = best["websocket"]["calls_per_s"]
+            best["unary_over_websocket"] = round(best["slotvla_unary"]["calls_per_s"] / ws_rate, 2)
+            best["streamed_over_websocket"] = round(best["slotvla_streamed"]["calls_per_s"] / ws_rate, 2)
+            out["clients"][str(c)] = best
+            log(_row(c, best))
+        client.close()
+        return out
+    finally:
+        ours.stop()
+        ws.stop()
+
+
+def _row(c: int, r: dict) -> str:
+    def cell(name: str) -> str:
+        return f"{r[name]['calls_per_s']:7.1f} ({r[name]['latency_ms_p50']:6.1f} ms)"
+
+    return (
+        f"{c:>7} | {cell('websocket')} | {cell('slotvla_unary')} | {cell('slotvla_streamed')} | "
+        f"{r['unary_over_websocket']:.2f}x / {r['streamed_over_websocket']:.2f}x"
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--clients", default="1,4,16", help="comma-separated client counts (default 1,4,16)")
+    p.add_argument("--steps", type=int, default=100, help="timed steps per client (default 100)")
+    p.add_argument("--rounds", type=int, default=1, help="rounds per load; the best of each server is kept")
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the JSON object here ('-': stdout)")
+    args = p.parse_args()
+    try:
+        clients = [int(x) for x in args.clients.split(",")]
+    except ValueError:
+        p.error(f"--clients is {args.clients!r}, expected comma-separated counts such as 1,4,16")
+    if any(c < 1 for c in clients) or args.steps < 1 or args.rounds < 1:
+        p.error("--clients, --steps and --rounds must be >= 1")
+    err = sys.stderr
+    head = ("websocket calls/s (p50)", "slotvla unary (p50)", "slotvla streamed (p50)")
+    print(f"{'clients':>7} | " + " | ".join(f"{h:<22}" for h in head) + " | ours/ws", file=err)
+    result = compare(args.checkpoint, clients, args.steps, args.rounds, log=lambda m: print(m, file=err, flush=True))
+    text = json.dumps(result, indent=2)
+    if args.json == "-":
+        print(text)
+    elif args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
