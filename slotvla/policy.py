@@ -105,6 +105,13 @@ def run_step(
     return StepOutput(bins=bins, perception=perception)
 
 
+def _flush_denormal_early(device: str | torch.device, flush: bool) -> None:
+    """Set flush-to-zero on this thread before its first parallel region: torch's OpenMP workers copy
+    the flag from it when they start, and never see a later `set_flush_denormal` (see `step`)."""
+    if flush and torch.device(device).type == "cpu":
+        torch.set_flush_denormal(True)
+
+
 class SlotVLAPolicy:
     """A SlotVLA model ready to serve: input checks, per-episode state, batched greedy steps."""
 
@@ -118,6 +125,7 @@ class SlotVLAPolicy:
     ):
         """`flush_denormal`: on a CPU, compute denormal floats as zero during steps (see `step`).
         `compute_dtype` bfloat16: steps run under bf16 autocast (the towers and LM were loaded in bf16)."""
+        _flush_denormal_early(device, flush_denormal)
         self.model = model.to(device).eval()
         self.flush_denormal = flush_denormal
         self.cfg: ModelConfig = model.cfg
@@ -172,6 +180,7 @@ class SlotVLAPolicy:
         is the dtype the pretrained towers and LM are loaded in and the steps autocast to."""
         from slotvla.checkpoint import WEIGHTS_FILE, file_digest, load_checkpoint
 
+        _flush_denormal_early(device, flush_denormal)
         if compute_dtype is None:
             compute_dtype = torch.bfloat16 if torch.device(device).type == "cuda" else torch.float32
         base_dtype = None if compute_dtype == torch.float32 else compute_dtype
@@ -231,7 +240,9 @@ class SlotVLAPolicy:
             # Trained weights drive some activations into denormal floats, which x86 computes far
             # slower: a step of the trained tiny ORC took 17 ms instead of 11.4. Flush them to zero (the
             # CPU's FTZ/DAZ flags are per thread, so set on the thread that steps, every step); the
-            # actions do not change (tests/test_policy.py).
+            # actions do not change (tests/test_policy.py). torch's OpenMP workers copy the flags from
+            # this thread once, when they start: a policy built on the thread that steps set them
+            # before that (`_flush_denormal_early`); another stepping thread's workers lack them.
             torch.set_flush_denormal(self.flush_denormal)
         img = torch.from_numpy(images).to(dev).permute(0, 1, 4, 2, 3).float().div_(255.0)  # (B, n_cam, 3, H, W)
         prop = torch.from_numpy(np.ascontiguousarray(proprio, dtype=np.float32)).to(dev)

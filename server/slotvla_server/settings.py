@@ -40,7 +40,7 @@ class ServerSettings(BaseSettings):
     tls_cert: Path | None = Field(None, description="PEM certificate chain; with tls_key, serve TLS")
     tls_key: Path | None = Field(None, description="PEM private key for tls_cert")
     grace_s: float = Field(30.0, ge=0.0, description="on SIGTERM, how long in-flight calls may still take")
-    torch_threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: torch's)")
+    torch_threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: usable cores)")
     malloc_arenas: int = Field(
         2, ge=0, description="glibc malloc arenas, 0: glibc's default (8 per core); see commands/serve.py"
     )

@@ -35,7 +35,7 @@ _FLAGS: list[tuple[str, str, type | None, str]] = [
     ("--tls-cert", "tls_cert", str, "PEM certificate chain (with --tls-key) [SLOTVLA_TLS_CERT]"),
     ("--tls-key", "tls_key", str, "PEM private key [SLOTVLA_TLS_KEY]"),
     ("--grace-s", "grace_s", float, "on SIGTERM, time left to in-flight calls [SLOTVLA_GRACE_S, 30]"),
-    ("--torch-threads", "torch_threads", int, "torch intra-op threads [SLOTVLA_TORCH_THREADS]"),
+    ("--torch-threads", "torch_threads", int, "torch intra-op threads [SLOTVLA_TORCH_THREADS, usable cores]"),
     ("--malloc-arenas", "malloc_arenas", int, "glibc malloc arenas, 0 glibc's default [SLOTVLA_MALLOC_ARENAS, 2]"),
     ("--log-level", "log_level", str, "DEBUG, INFO, WARNING [SLOTVLA_LOG_LEVEL, INFO]"),
 ]
@@ -113,15 +113,16 @@ async def _serve(settings, ready_file: str | None) -> None:
 
     from slotvla.policy import SlotVLAPolicy
     from slotvla_server.app import PolicyServer
+    from slotvla_server.torch_threads import configure_torch
 
     log = logging.getLogger("slotvla_server")
     limit_malloc_arenas(settings.malloc_arenas)
     if ready_file and os.path.exists(ready_file):
         os.remove(ready_file)  # left by an earlier run (a restarted container): not this server's address
-    if settings.torch_threads:
-        import torch
-
-        torch.set_num_threads(settings.torch_threads)
+    # Here, on the event loop's thread: on a CPU every model call runs on it (slotvla_server.batcher),
+    # so the policy loads on it too, and torch's one OpenMP team is the one this thread starts.
+    threads = configure_torch(settings.torch_threads)
+    log.info("torch intra-op threads: %d", threads)
     policy = SlotVLAPolicy.from_checkpoint(settings.checkpoint, device=settings.device)
     server = PolicyServer(policy, settings)
     await server.start()
