@@ -139,3 +139,55 @@ def test_packed_package_runs_an_episode_from_an_empty_folder(packed_install, ser
     # the same episode through the repository's copy of the client: the same actions
     here = json.loads(run_demo(server, "--steps", "3", "--seed", "3", "--token", TOKEN).stdout)
     np.testing.assert_allclose(np.asarray(result["actions"]), np.asarray(here["actions"]), atol=1e-6)
+
+
+def test_node_client_sends_the_episode_key_on_every_call_of_an_episode(node_modules):
+    """A balancer hashes on `slotvla-episode`: the Node client must send it as the Python client does."""
+    from concurrent import futures
+
+    import grpc
+    from slotvla_client import EPISODE_KEY
+    from slotvla_client._proto import policy_pb2 as pb
+
+    seen: list[tuple[str, str | None, str]] = []  # (method, routing key, episode id in the request)
+    answers = {"StartEpisode": (pb.StartEpisodeRequest, pb.StartEpisodeResponse),
+               "Act": (pb.ActRequest, pb.ActResponse), "EndEpisode": (pb.EndEpisodeRequest, pb.EndEpisodeResponse)}
+
+    def recorder(name, response_type):
+        def handle(request, context):
+            key = dict(context.invocation_metadata()).get(EPISODE_KEY)
+            seen.append((name, key, request.episode_id))
+            return response_type(episode_id=request.episode_id) if name == "StartEpisode" else response_type()
+        return handle
+
+    handlers = {name: grpc.unary_unary_rpc_method_handler(recorder(name, resp), request_deserializer=req.FromString,
+                                                          response_serializer=resp.SerializeToString)
+                for name, (req, resp) in answers.items()}
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=2))
+    server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler("slotvla.v1.PolicyService", handlers),))
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    script = f"""
+const {{ PolicyClient }} = require('./policy_client');
+(async () => {{
+  const c = new PolicyClient('127.0.0.1:{port}');
+  for (const id of [undefined, 'chosen-id']) {{
+    const ep = await c.startEpisode('do it', {{ episodeId: id }});
+    await c.act(ep.episode_id, 0, [{{ camera: 'agentview', rgb: new Uint8Array(12), height: 2, width: 2 }}], [0]);
+    await c.endEpisode(ep.episode_id);
+  }}
+  c.close();
+}})().catch((e) => {{ console.error(e); process.exit(1); }});
+"""
+    try:
+        done = subprocess.run(["node", "-e", script], cwd=NODE_DIR, capture_output=True, text=True, timeout=60)
+    finally:
+        server.stop(0)
+    assert done.returncode == 0, done.stderr
+    assert [name for name, _, _ in seen] == ["StartEpisode", "Act", "EndEpisode"] * 2
+    first, second = seen[:3], seen[3:]
+    assert len(first[0][2]) == 32  # a fresh id chosen by the client before StartEpisode
+    for calls in (first, second):
+        ids = {episode for _, _, episode in calls}
+        assert len(ids) == 1 and all(key == episode for _, key, episode in calls)
+    assert second[0][2] == "chosen-id"

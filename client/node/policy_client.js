@@ -12,13 +12,17 @@
  *   await client.endEpisode(ep.episode_id);
  *
  * Images are upright RGB, row-major (H, W, 3) bytes (Buffer or Uint8Array), sent as RAW_RGB8.
+ * Every call of an episode carries `slotvla-episode: <id>` (the id is chosen here before StartEpisode),
+ * so a load balancer that hashes on it keeps the episode on one replica (deploy/balancer/nginx.conf).
  */
+const crypto = require('crypto');
 const fs = require('fs');
 const path = require('path');
 const grpc = require('@grpc/grpc-js');
 const protoLoader = require('@grpc/proto-loader');
 
 const PROTO_FILE = 'slotvla/v1/policy.proto';
+const EPISODE_KEY = 'slotvla-episode'; // as slotvla_client.routing.EPISODE_KEY
 // next to this file first (an installed package), then the repository's proto/ (client/node in a checkout)
 const PROTO_ROOTS = [path.join(__dirname, 'proto'), path.resolve(__dirname, '..', '..', 'proto')];
 
@@ -56,11 +60,19 @@ class PolicyClient {
     if (options.token) this.metadata.set('authorization', `Bearer ${options.token}`);
   }
 
-  /** One unary call with the deadline and token; rejects with the gRPC error (code, details). */
-  call(method, request) {
+  /**
+   * One unary call with the deadline and token (and `episodeId`'s routing key); rejects with the gRPC
+   * error (code, details).
+   */
+  call(method, request, episodeId) {
+    let metadata = this.metadata;
+    if (episodeId !== undefined) {
+      metadata = this.metadata.clone();
+      metadata.set(EPISODE_KEY, episodeId);
+    }
     return new Promise((resolve, reject) => {
       const deadline = new Date(Date.now() + this.timeoutMs);
-      this.stub[method](request, this.metadata, { deadline }, (err, response) => (err ? reject(err) : resolve(response)));
+      this.stub[method](request, metadata, { deadline }, (err, response) => (err ? reject(err) : resolve(response)));
     });
   }
 
@@ -70,10 +82,10 @@ class PolicyClient {
 
   /** -> StartEpisodeResponse {episode_id, seed, model_info, idle_ttl_s} */
   startEpisode(instruction, { seed, episodeId } = {}) {
-    const request = { instruction };
+    // the id is chosen here, so a balancer routes this first call where the episode's later calls go
+    const request = { instruction, episode_id: episodeId ?? crypto.randomUUID().replaceAll('-', '') };
     if (seed !== undefined) request.seed = seed;
-    if (episodeId !== undefined) request.episode_id = episodeId;
-    return this.call('StartEpisode', request);
+    return this.call('StartEpisode', request, request.episode_id);
   }
 
   /**
@@ -95,12 +107,12 @@ class PolicyClient {
         proprio: Array.from(proprio),
       },
       want_explanation: wantExplanation,
-    });
+    }, episodeId);
   }
 
   /** -> EndEpisodeResponse {steps} */
   endEpisode(episodeId) {
-    return this.call('EndEpisode', { episode_id: episodeId });
+    return this.call('EndEpisode', { episode_id: episodeId }, episodeId);
   }
 
   close() {
@@ -108,4 +120,4 @@ class PolicyClient {
   }
 }
 
-module.exports = { PolicyClient, loadService, PROTO_ROOT, PROTO_FILE };
+module.exports = { PolicyClient, loadService, EPISODE_KEY, PROTO_ROOT, PROTO_FILE };
