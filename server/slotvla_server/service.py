@@ -13,12 +13,12 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-import grpc
 from slotvla_client._proto import policy_pb2 as pb
 from slotvla_client._proto import policy_pb2_grpc as pb_grpc
 
 from .batcher import DynamicBatcher, StepOutput
 from .errors import (
+    Draining,
     EpisodeBusy,
     InvalidArgument,
     ServingError,
@@ -153,10 +153,11 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         server's GOAWAY, so the retry opens a new connection (UNAVAILABLE there too, or another
         replica) and the client sends nothing else here meanwhile. Not counted as in flight."""
         await self.stopping.wait()
-        self.metrics.errors.labels(method, "UNAVAILABLE").inc()
-        await context.abort(
-            grpc.StatusCode.UNAVAILABLE, "the server is shutting down and takes no new calls; retry on another replica"
+        code, message = status_of(
+            Draining("the server is shutting down and takes no new calls; retry on another replica")
         )
+        self.metrics.errors.labels(method, code.name).inc()
+        await context.abort(code, message)
 
     # -- rpcs -------------------------------------------------------------------------------------------
 
