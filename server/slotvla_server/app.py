@@ -33,6 +33,8 @@ SERVICE_NAME = pb.DESCRIPTOR.services_by_name["PolicyService"].full_name  # "slo
 # An episode that acted this recently may send its next step soon, so a batch waits for it (up to
 # max_delay); a lone episode never waits. Long enough to cover one simulator step plus rendering.
 ACTIVE_WINDOW_S = 1.0
+# After the calls in flight finish, how long the drain still holds new calls before gRPC stops.
+DRAIN_LINGER_S = 0.25
 
 
 class PolicyServer:
@@ -166,13 +168,17 @@ class PolicyServer:
         finished = await self.service.wait_idle(grace)
         if not finished:
             log.warning("calls still in flight after the %g s grace period; stopping anyway", grace)
+        else:
+            # A client that just had its last answer sends its next call within moments: held here
+            # (UNAVAILABLE once the server stops), it does not race the stop, where gRPC drops it.
+            await asyncio.sleep(max(0.0, min(DRAIN_LINGER_S, grace - (time.perf_counter() - t0))))
         if self._server is not None:
             stop = asyncio.ensure_future(
                 self._server.stop(max(0.0, grace - (time.perf_counter() - t0)) if finished else 0)
             )
             # stop() tells gRPC core to shut down (GOAWAY) before its first await; a short sleep
-            # lets it get there, then the calls held during the drain hear UNAVAILABLE.
-            await asyncio.sleep(0.01)
+            # lets the GOAWAY go out, then the calls held during the drain hear UNAVAILABLE.
+            await asyncio.sleep(0.05)
             self.service.stopping.set()
             await stop
         else:
