@@ -22,3 +22,19 @@ def test_a_quota_caps_it_rounded_up_and_never_below_one(tmp_path):
     assert usable_cores(tmp_path / "cpu.max") == min(mask, 2)
     (tmp_path / "cpu.max").write_text("1000 100000\n")  # a hundredth of a core
     assert usable_cores(tmp_path / "cpu.max") == 1
+
+
+def test_openmp_waits_passively_unless_the_environment_already_says(monkeypatch):
+    from slotvla_server.torch_threads import prefer_passive_openmp
+
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    monkeypatch.delenv("GOMP_SPINCOUNT", raising=False)
+    prefer_passive_openmp()
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")
+    prefer_passive_openmp()
+    assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
+    monkeypatch.delenv("OMP_WAIT_POLICY")
+    monkeypatch.setenv("GOMP_SPINCOUNT", "10000")
+    prefer_passive_openmp()
+    assert "OMP_WAIT_POLICY" not in os.environ

@@ -64,6 +64,9 @@ def _cpus(text: str) -> tuple[int, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from slotvla_server.torch_threads import prefer_passive_openmp
+
+    prefer_passive_openmp()  # the in-process run waits as the server it is compared with does
     from slotvla_server.benchmark import BenchConfig, run_bench
 
     try:

@@ -111,5 +111,8 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=settings.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
+    from slotvla_server.torch_threads import prefer_passive_openmp
+
+    prefer_passive_openmp()  # before torch loads (slotvla_server.torch_threads)
     asyncio.run(_serve(settings, args.ready_file))
     return 0
