@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from slotvla_eval.summary import SUITE_TITLES
+from slotvla_eval.summary import SUITE_TITLES, run_counts
 
 SUITE_ORDER = ("libero_goal", "libero_spatial", "libero_object", "libero_10")
 VARIANT_ORDER = ("dense", "oc", "orc")
@@ -115,11 +115,7 @@ def main_table_markdown(summaries: list[dict]) -> str:
             lines.append(row(f"Task {num}", [_fmt(s["per_task"][name]["success_rate"]) for s in ours], theirs))
         lines.append("")
         for head, s in zip(heads, ours, strict=False):
-            o = s["overall"]
-            per = sorted({t["episodes"] for t in s["per_task"].values()})
-            trials = str(per[0]) if len(per) == 1 else f"{per[0]}-{per[-1]}"
-            lines.append(f"- {head}: {o['successes']} successes in {o['episodes']} episodes ({trials} per task), "
-                         f"{o['errors']} errors, checkpoint {s['policy'].get('checkpoint_digest', '-')}")
+            lines.append(f"- {head}: {run_counts(s)}, checkpoint {s['policy'].get('checkpoint_digest', '-')}")
         if paper:
             lines.append("- paper: 7B-scale models (Llama-2 decoder, DINOv2 + SigLIP at 224 px), 20 rollouts per task")
         blocks.append("\n".join(lines) + "\n")

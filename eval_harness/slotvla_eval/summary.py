@@ -137,12 +137,16 @@ def comparison_markdown(summaries: list[dict], labels: list[str] | None = None) 
         lines.append(row(f"Task {num}", [_fmt(s["per_task"][name]["success_rate"]) for s in summaries]))
     lines.append("")
     for label, s in zip(labels, summaries, strict=True):
-        o = s["overall"]
-        per = sorted({t["episodes"] for t in s["per_task"].values()})
-        trials = str(per[0]) if len(per) == 1 else f"{per[0]}-{per[-1]}"
-        lines.append(f"- {label}: {o['successes']} successes in {o['episodes']} episodes ({trials} per task), "
-                     f"{o['errors']} errors, mean steps {_fmt(o['mean_steps'], 1)}")
+        lines.append(f"- {label}: {run_counts(s)}, mean steps {_fmt(s['overall']['mean_steps'], 1)}")
     return "\n".join(lines) + "\n"
+
+
+def run_counts(summary: dict) -> str:
+    """'S successes in E episodes (T per task), X errors': a table footer's account of one run."""
+    o = summary["overall"]
+    per = sorted({t["episodes"] for t in summary["per_task"].values()})
+    trials = str(per[0]) if len(per) == 1 else f"{per[0]}-{per[-1]}"
+    return f"{o['successes']} successes in {o['episodes']} episodes ({trials} per task), {o['errors']} errors"
 
 
 def write_summary(out: str | os.PathLike, summary: dict) -> None:
