@@ -181,7 +181,8 @@ def test_episodes_stay_on_one_replica_and_a_killed_replicas_episodes_restart_on_
         while time.monotonic() < deadline:
             records = len(read_jsonl(out / "episodes.jsonl")) if (out / "episodes.jsonl").exists() else 0
             if records >= EPISODES // 4 and victim.count("slotvla_live_episodes") >= 1:
-                killed["not_found_before"] = [r.count("slotvla_errors_total", code="NOT_FOUND") for r in replicas]
+                killed["not_found_before"] = [r.count("slotvla_errors_total", method="Act", code="NOT_FOUND")
+                                              for r in replicas]
                 killed["starts_before"] = [r.count("slotvla_requests_total", method="StartEpisode") for r in replicas]
                 killed["records_before"] = records
                 killed["at"] = time.time()
@@ -206,9 +207,10 @@ def test_episodes_stay_on_one_replica_and_a_killed_replicas_episodes_restart_on_
     assert summary["overall"]["episodes"] == EPISODES and summary["overall"]["errors"] == 0
     assert killed["records_before"] < EPISODES  # it was mid-run
 
-    # Affinity, by each replica's own metrics: both served episodes, and until the kill no call ever
-    # reached a replica that did not hold its episode (that call would have been NOT_FOUND; the module's
-    # streamed episodes did not make any either).
+    # Affinity, by each replica's own metrics: both served episodes, and until the kill no Act ever
+    # reached a replica that did not hold its episode (that Act would have been NOT_FOUND; the module's
+    # streamed episodes did not make any either). EndEpisode may be NOT_FOUND: before each episode the
+    # evaluator ends the id an earlier attempt of its job might have left open, which is usually none.
     assert killed["not_found_before"] == [0, 0]
     assert all(n > 0 for n in killed["starts_before"]), killed["starts_before"]
     # After it, each lost episode was found missing once, by the survivor, and restarted.
@@ -216,15 +218,19 @@ def test_episodes_stay_on_one_replica_and_a_killed_replicas_episodes_restart_on_
 
     # Affinity, by the balancer's log: every answered call of an episode came from one replica, and
     # that replica is the one its StartEpisode went to.
-    answered: dict[str, set[str]] = defaultdict(set)
-    started: dict[str, str] = {}
+    # A restarted episode keeps its job-named id, so each life of an id (from one StartEpisode to the
+    # next) is an episode of its own here.
+    answered: dict[tuple[str, int], set[str]] = defaultdict(set)
+    started: dict[tuple[str, int], str] = {}
+    lives: dict[str, int] = defaultdict(int)
     for t, method, episode, upstream, status in _calls(access_log):
         if t < t_start:
             continue  # an earlier test's
         if method == "StartEpisode" and status == "0":
-            started[episode] = upstream
+            lives[episode] += 1
+            started[(episode, lives[episode])] = upstream
         if episode != "-" and status == "0":
-            answered[episode].add(upstream)
+            answered[(episode, lives[episode])].add(upstream)
     assert len(started) == EPISODES + restarted
     split = {e: ups for e, ups in answered.items() if len(ups) != 1}
     assert split == {}

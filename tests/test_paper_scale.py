@@ -188,7 +188,8 @@ def test_trains_both_stages_saves_only_trained_parts_and_serves_over_grpc(bases,
     policy = SlotVLAPolicy.from_checkpoint(ckpt)
     rng = np.random.default_rng(0)
     images = rng.integers(0, 256, (5, 1, 1, 64, 64, 3), dtype=np.uint8)
-    proprio = rng.normal(size=(5, 1, 8)).astype(np.float32)
+    # within every entry's physical range (the server refuses proprio outside it: PolicySpec.proprio_range)
+    proprio = rng.uniform(-0.5, 0.5, size=(5, 1, 8)).astype(np.float32)
     state_ = policy.new_episode(INSTRUCTION, seed=3)
     local = []
     for t in range(5):

@@ -135,7 +135,8 @@ class PolicyClient:
         """End an episode by id, e.g. one a crashed process left open -> its steps, or None when the
         server does not know it (never started, ended, expired, or another client's)."""
         try:
-            return int(self._call(self._stub.EndEpisode, pb.EndEpisodeRequest(episode_id=episode_id)).steps)
+            request = pb.EndEpisodeRequest(episode_id=episode_id)
+            return int(self._call(self._stub.EndEpisode, request, episode_id=episode_id).steps)
         except PolicyError as exc:
             if exc.code == grpc.StatusCode.NOT_FOUND:
                 return None
