@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -230,3 +231,49 @@ def test_step_now_is_off_without_inline_steps_and_needs_a_started_batcher(policy
         return batcher.step_now(state, images, proprio)
 
     assert asyncio.run(_with_batcher(batcher, go)) is None
+
+
+class FixedTimePolicy:
+    """A stand-in model whose every step takes `step_s`, whatever the batch and the machine's load:
+    these tests are about when the batcher closes a batch, not about the model's answers."""
+
+    def __init__(self, step_s: float) -> None:
+        self.step_s = step_s
+
+    def step(self, states, images, proprio, explain=False):
+        threading.Event().wait(self.step_s)
+        n = len(states)
+        return SimpleNamespace(actions=np.zeros((n, 7), np.float32), states=list(states),
+                               language_tokens=np.ones(n, np.int64), explanations=None)
+
+
+def _timed_batches(step_s: float, max_delay_s: float, pauses: list[float]) -> list[int]:
+    """Batch sizes when one lone call runs first, then calls come after each pause in `pauses`."""
+    sizes: list[int] = []
+    batcher = DynamicBatcher(FixedTimePolicy(step_s), max_batch=16, max_delay_s=max_delay_s, expected=lambda: 16,
+                             on_batch=lambda n, s: sizes.append(n))
+    images, proprio = np.zeros((1, 8, 8, 3), np.uint8), np.zeros(8, np.float32)
+
+    async def go():
+        await batcher.submit("warm", images, proprio)  # a first step: the batcher learns how long one takes
+        calls = []
+        for i, pause in enumerate(pauses):
+            await asyncio.sleep(pause)
+            calls.append(asyncio.ensure_future(batcher.submit(f"episode-{i}", images, proprio)))
+        await asyncio.gather(*calls)
+
+    asyncio.run(_with_batcher(batcher, go))
+    return sizes
+
+
+def test_a_batch_stays_open_while_calls_keep_joining_and_closes_after_a_gap():
+    """Calls 0.25 s apart join one batch with a 0.4 s gap limit, although the third comes 0.5 s after
+    the first; one 1.0 s later starts a batch of its own. (On a CPU a backlog of calls is taken in one
+    by one after each step: a batch cut a fixed time after its first call would leave most behind.)"""
+    assert _timed_batches(step_s=1.5, max_delay_s=0.4, pauses=[0.0, 0.25, 0.25, 1.0]) == [1, 3, 1]
+
+
+def test_a_batch_never_waits_longer_than_a_model_step_takes():
+    """Calls keep joining 0.2 s apart (inside the 0.4 s gap), but a step takes 0.5 s: the batch that
+    started with the first call closes then, and the later calls go to the next one."""
+    assert _timed_batches(step_s=0.5, max_delay_s=0.4, pauses=[0.0, 0.2, 0.2, 0.2, 0.2]) == [1, 3, 2]

@@ -1,8 +1,17 @@
 """Cross-episode dynamic batching: concurrent Act calls of different episodes -> one `policy.step`.
 
 A batch closes when it holds `max_batch` calls, when every recently active episode is already in it
-(waiting longer could not add anyone: a lone episode is not delayed), or `max_delay_s` after its
-first call arrived. Episodes at different steps share a batch; the policy treats each row on its own.
+(waiting longer could not add anyone: a lone episode is not delayed), when no call has joined it for
+`max_delay_s`, or once it has waited as long as the last model step took. Episodes at different
+steps share a batch; the policy treats each row on its own.
+
+Why the gap and not a fixed time after the first call: on a CPU the model runs on the event loop's
+thread, so calls that arrive during a step wait inside gRPC and are taken in one by one after it, at
+the loop's cost per call (about 1 ms on a small VM). A batch closed a fixed 5 ms after its first call
+held the 5 or 6 calls taken in by then, while the other 26 of 32 episodes' calls sat in gRPC's queue:
+mean batch 5.6 and a 620 ms wait outside the batcher per call. While calls keep joining, more are
+queued behind them; the batch stays open for them, but never longer than a step takes, since a call
+that joins later is still answered sooner by waiting for this step than by the next one.
 
 Every model call (steps, instruction encoding, warm-up) runs on ONE OS thread, always the same: on a
 CPU the event loop's own thread, with a `model_thread` (for a GPU) one dedicated thread. Never both.
@@ -83,6 +92,7 @@ class DynamicBatcher:
         self.inline_lone_steps = inline_lone_steps
         self.inline_steps = 0  # lone episodes' steps run at once by `step_now`, without the queue
         self._pending: collections.deque[_Item] = collections.deque()
+        self._step_s = 0.0  # how long the last model step took: the longest a batch waits to fill
         self._executor = ThreadPoolExecutor(1, thread_name_prefix="slotvla-model") if model_thread else None
         self._wake: asyncio.Event | None = None
         self._task: asyncio.Task | None = None
@@ -146,8 +156,9 @@ class DynamicBatcher:
             while not self._pending:
                 self._wake.clear()
                 await self._wake.wait()
-            deadline = self._pending[0].enqueued + self.max_delay_s
+            cap = self._pending[0].enqueued + max(self.max_delay_s, self._step_s)
             while len(self._pending) < self.max_batch and len(self._pending) < self._expected():
+                deadline = min(self._pending[-1].enqueued + self.max_delay_s, cap)
                 remaining = deadline - time.perf_counter()
                 if remaining <= 0:
                     break
@@ -172,7 +183,8 @@ class DynamicBatcher:
         proprio = np.stack([it.proprio for it in batch])  # (B, proprio_dim) float32
         t0 = time.perf_counter()
         result = self.policy.step([it.state for it in batch], images, proprio, explain=any(it.explain for it in batch))
-        return result, time.perf_counter() - t0
+        self._step_s = time.perf_counter() - t0
+        return result, self._step_s
 
     async def _run(self, batch: list[_Item]) -> None:
         started = time.perf_counter()

@@ -28,7 +28,7 @@ class ServerSettings(BaseSettings):
         None, description="address to bind the metrics port on (default: host; the port has no auth or TLS)"
     )
     max_batch: int = Field(16, ge=1, le=1024, description="episodes per model step, at most")
-    max_delay_ms: float = Field(5.0, ge=0.0, le=10_000.0, description="longest wait after a step's first Act")
+    max_delay_ms: float = Field(5.0, ge=0.0, le=10_000.0, description="a batch closes after this long with no new Act")
     max_episodes: int = Field(4096, ge=1, description="live episodes, at most (then RESOURCE_EXHAUSTED)")
     idle_ttl_s: float = Field(300.0, gt=0.0, description="an episode without calls for this long is ended")
     sweep_interval_s: float = Field(5.0, gt=0.0, description="how often idle episodes are looked for")

@@ -26,7 +26,7 @@ _FLAGS: list[tuple[str, str, type | None, str]] = [
     ("--metrics-port", "metrics_port", int, "Prometheus port, 0 any, -1 off [SLOTVLA_METRICS_PORT, 9090]"),
     ("--metrics-host", "metrics_host", str, "address to bind the metrics port [SLOTVLA_METRICS_HOST, --host]"),
     ("--max-batch", "max_batch", int, "episodes per model step [SLOTVLA_MAX_BATCH, 16]"),
-    ("--max-delay-ms", "max_delay_ms", float, "longest batch wait after its first call [SLOTVLA_MAX_DELAY_MS, 5]"),
+    ("--max-delay-ms", "max_delay_ms", float, "batch closes this long after its last call [SLOTVLA_MAX_DELAY_MS, 5]"),
     ("--max-episodes", "max_episodes", int, "live episodes at most [SLOTVLA_MAX_EPISODES, 4096]"),
     ("--idle-ttl-s", "idle_ttl_s", float, "end episodes idle this long [SLOTVLA_IDLE_TTL_S, 300]"),
     ("--max-message-bytes", "max_message_bytes", int, "largest request [SLOTVLA_MAX_MESSAGE_BYTES, 4 MiB]"),
