@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from .torch_threads import ThreadPlan
+
 
 @dataclass(frozen=True)
 class StepOutput:
@@ -77,9 +79,11 @@ class DynamicBatcher:
         on_batch: Callable[[int, float], None] | None = None,
         inline_lone_steps: bool = True,
         model_thread: bool = False,
+        thread_plan: ThreadPlan | None = None,
     ) -> None:
         """`expected()`: how many episodes might join now; `on_batch(size, seconds)` after each step;
-        `model_thread`: run the model on a dedicated thread (a GPU's) instead of the event loop's."""
+        `model_thread`: run the model on a dedicated thread (a GPU's) instead of the event loop's;
+        `thread_plan`: torch's thread count for each step's batch size (None: left as it is)."""
         if max_batch < 1:
             raise ValueError(f"max_batch is {max_batch}, expected >= 1")
         if max_delay_s < 0:
@@ -90,6 +94,7 @@ class DynamicBatcher:
         self._expected = expected or (lambda: max_batch)
         self._on_batch = on_batch
         self.inline_lone_steps = inline_lone_steps
+        self.thread_plan = thread_plan
         self.inline_steps = 0  # lone episodes' steps run at once by `step_now`, without the queue
         self._pending: collections.deque[_Item] = collections.deque()
         self._step_s = 0.0  # how long the last model step took: the longest a batch waits to fill
@@ -181,6 +186,8 @@ class DynamicBatcher:
         """Stack the batch and run one policy step -> (StepResult, seconds)."""
         images = np.stack([it.images for it in batch])  # (B, n_cameras, H, W, 3) uint8
         proprio = np.stack([it.proprio for it in batch])  # (B, proprio_dim) float32
+        if self.thread_plan is not None:
+            self.thread_plan.apply(len(batch))
         t0 = time.perf_counter()
         result = self.policy.step([it.state for it in batch], images, proprio, explain=any(it.explain for it in batch))
         self._step_s = time.perf_counter() - t0

@@ -8,6 +8,15 @@ thread that starts them, at their first parallel region: set on the model's thre
 reach the calling thread only, and the workers' share of every step runs on denormal floats, several
 times slower on x86 (the trained tiny ORC has such activations). So they are set before any torch work.
 
+How many threads per step, measured: on this project's 2-core VM with PASSIVE, two threads were
+slower than one at every batch size, because every parallel region wakes the sleeping teammate
+through the hypervisor; `slotvla serve` logged "b1t1 34.9 ms, b1t2 46.1 ms, b16t1 133.6 ms, b16t2
+153.7 ms" at start-up (one and two threads at batch 1 and 16). On a machine with idle cores to spare
+a team pays off for large batches. So, unless `--torch-threads` says, the server times a warm step
+with one thread and with all usable cores at batch 1 and at max_batch during its warm-up, and steps
+each batch size with the faster (`ThreadPlan`). More threads must be at least 10% faster to be
+chosen: a team that barely helps on an idle machine costs the most once the machine gets busy.
+
 OpenMP's wait policy: libgomp's default has an idle worker spin for 300,000 rounds (a few ms) before it
 sleeps. On a machine whose cores are also busy with other work (clients, simulators, other jobs), a
 teammate is often preempted, and every barrier of the step then spins out in full: measured on this
@@ -21,6 +30,10 @@ from __future__ import annotations
 
 import math
 import os
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 CPU_MAX = Path("/sys/fs/cgroup/cpu.max")  # cgroup v2: "<quota> <period>" or "max <period>"
@@ -53,3 +66,61 @@ def configure_torch(threads: int | None = None) -> int:
     n = threads or usable_cores()
     torch.set_num_threads(n)
     return n
+
+
+# More threads are chosen only when at least this much faster (see the module docstring).
+MORE_THREADS_MIN_GAIN = 0.10
+
+
+@dataclass
+class ThreadPlan:
+    """torch intra-op threads for a model step: `lone` for a batch of one, `batch` for more rows."""
+
+    lone: int
+    batch: int
+    measured_ms: dict[str, float] = field(default_factory=dict)  # "b{rows}t{threads}" -> median step ms
+    _current: int | None = None
+
+    @classmethod
+    def fixed(cls, threads: int) -> ThreadPlan:
+        """The same count for every step (`--torch-threads N`, or one usable core)."""
+        return cls(threads, threads)
+
+    def apply(self, rows: int) -> None:
+        """Before a step of `rows` rows, on the thread that runs it: set torch's thread count."""
+        threads = self.lone if rows == 1 else self.batch
+        if threads != self._current:
+            import torch
+
+            torch.set_num_threads(threads)
+            self._current = threads
+
+    def describe(self) -> str:
+        """One line for the log, with the timings it was chosen from."""
+        timings = ", ".join(f"{k} {v:.1f} ms" for k, v in self.measured_ms.items())
+        return f"{self.lone} for a lone step, {self.batch} for a batch" + (f" (measured: {timings})" if timings else "")
+
+
+def measure_thread_plan(step: Callable[[int], None], cores: int, max_batch: int, repeats: int = 3) -> ThreadPlan:
+    """Time `step(rows)` (one warm model step of `rows` rows) with 1 and `cores` threads, interleaved,
+    at batch 1 and `max_batch`; per size, keep `cores` only if at least MORE_THREADS_MIN_GAIN faster."""
+    import torch
+
+    if cores <= 1:
+        return ThreadPlan.fixed(1)
+    times: dict[tuple[int, int], list[float]] = {}
+    for rows in sorted({1, max_batch}):
+        for _ in range(repeats):
+            for threads in (1, cores):
+                torch.set_num_threads(threads)
+                t0 = time.perf_counter()
+                step(rows)
+                times.setdefault((rows, threads), []).append((time.perf_counter() - t0) * 1e3)
+    median = {key: statistics.median(v) for key, v in times.items()}
+
+    def best(rows: int) -> int:
+        return cores if median[(rows, cores)] <= (1 - MORE_THREADS_MIN_GAIN) * median[(rows, 1)] else 1
+
+    plan = ThreadPlan(best(1), best(max_batch), {f"b{r}t{t}": ms for (r, t), ms in median.items()})
+    plan.apply(1)
+    return plan
