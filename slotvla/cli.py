@@ -20,10 +20,10 @@ COMMANDS: dict[str, str] = {
     "stats": "slotvla.commands.stats",
     "preview": "slotvla.commands.preview",
     "serve": "slotvla_server.commands.serve",
-    "bench": "slotvla_server.commands.bench",
+    "bench": "slotvla_bench.commands.bench",
     "train": "slotvla.train.command",
     "eval": "slotvla_eval.command",
-    "eval-bench": "slotvla_eval.bench_command",
+    "eval-bench": "slotvla_bench.commands.eval_bench",
     "eval-table": "slotvla_eval.table_command",
 }
 
