@@ -10,11 +10,12 @@ cannot be cheaper than this, so
 batching decisions, the answer, metrics), the client's (`Episode.act`, `ActResult`), and protobuf
 encoding and decoding on both sides, which the floor's raw bytes skip.
 
-Wire: one unary method `/slotvla.v1.GrpcFloor/Busy`, raw bytes both ways. A request is 8 bytes of
+Wire: one unary method `/slotvla_bench.GrpcFloor/Busy` (a benchmark's own service, not in the product's
+`slotvla.v1` namespace or its proto), raw bytes both ways. A request is 8 bytes of
 little-endian float64 (milliseconds to stay busy) followed by any payload, which is ignored; the answer
 is `reply_bytes` zero bytes, about the size of an `ActResponse`.
 
-    python -m slotvla_server.grpc_floor --ready-file F   # F gets {"port": ..., "pid": ...}
+    python -m slotvla_bench.grpc_floor --ready-file F   # F gets {"port": ..., "pid": ...}
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ import time
 
 import grpc
 
-METHOD = "/slotvla.v1.GrpcFloor/Busy"
+SERVICE = "slotvla_bench.GrpcFloor"
+METHOD = f"/{SERVICE}/Busy"
 _HEADER = struct.Struct("<d")  # busy milliseconds
 
 
@@ -55,9 +57,7 @@ async def serve(host: str, port: int, reply_bytes: int, ready_file: str | None) 
         _busy_until(time.perf_counter() + busy_ms / 1e3)
         return reply
 
-    handler = grpc.method_handlers_generic_handler(
-        "slotvla.v1.GrpcFloor", {"Busy": grpc.unary_unary_rpc_method_handler(busy)}
-    )
+    handler = grpc.method_handlers_generic_handler(SERVICE, {"Busy": grpc.unary_unary_rpc_method_handler(busy)})
     server = grpc.aio.server(options=[("grpc.max_receive_message_length", 64 * 2**20)])
     server.add_generic_rpc_handlers((handler,))
     bound = server.add_insecure_port(f"{host}:{port}")
@@ -73,7 +73,7 @@ async def serve(host: str, port: int, reply_bytes: int, ready_file: str | None) 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m slotvla_server.grpc_floor", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m slotvla_bench.grpc_floor", description=__doc__.split("\n")[0])
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, default=0, help="0: any free port")
     parser.add_argument("--reply-bytes", type=int, default=64)
