@@ -6,7 +6,8 @@ while the server steps; many clients against one server want the server on a cor
 README's serving benchmark has both cases measured (docs/benchmarks/pinned/).
 
 Linux only (`sched_setaffinity`). A deployed server is pinned from outside, with `taskset -c 0
-slotvla serve ...` or `docker run --cpuset-cpus 0`. torch sizes its thread pool by the cores a process
+slotvla serve ...` or `docker run --cpuset-cpus 0`; a child started by `slotvla_server.spawn` with
+`cpus=` is pinned between fork and exec. torch sizes its thread pool by the cores a process
 may use when it starts, so a server pinned before it starts needs no `--torch-threads`.
 """
 
@@ -53,11 +54,6 @@ def check_available(cpus: tuple[int, ...]) -> None:
     missing = sorted(set(cpus) - set(have))
     if missing:
         raise ValueError(f"CPUs {missing} are not available here; this process may use {list(have)}")
-
-
-def pin_calling_thread(cpus: tuple[int, ...]) -> None:
-    """For a fork child before exec (`preexec_fn`): its one thread, and so the program it runs."""
-    os.sched_setaffinity(0, cpus)
 
 
 @contextlib.contextmanager

@@ -7,20 +7,22 @@
    server used: that is the ceiling serving can reach, and `serving_efficiency` is the ratio.
 3. One episode in-process at batch 1 gives the latency floor (`inprocess_latency_ms_p50`).
 4. With one episode, a last phase alternates one gRPC call and one in-process step of the same frames,
-   pair by pair: `grpc_minus_inprocess_p50_ms` is the median of the per-pair differences. A difference
-   of two ~12 ms latencies measured minutes apart moves by more than the 2 ms it is meant to show on
-   a shared VM (the machine's speed drifts from minute to minute); measured pairwise, the drift and
-   the cache state hit both sides of each pair alike. The back-to-back figure is kept beside it.
+   pair by pair (`slotvla_bench.pairwise`): `grpc_minus_inprocess_p50_ms` is the median of the
+   per-pair differences. A difference of two ~12 ms latencies measured minutes apart moves by more than
+   the 2 ms it is meant to show on a shared VM (the machine's speed drifts from minute to minute);
+   measured pairwise, the drift and the cache state hit both sides of each pair alike. The back-to-back
+   figure is kept beside it.
    The floor comparison below is across two phases (a difference of p50s and of means), not paired.
    When the bench started the server itself, a second phase as long pairs each in-process step with a
-   call to a bare `grpc.aio` echo (`grpc_floor`) whose handler is busy as long as that step took: what
-   gRPC Python alone costs on this machine, against which the server's own overhead is measured.
+   call to a bare `grpc.aio` echo (`slotvla_bench.grpc_floor`) whose handler is busy as long as that
+   step took: what gRPC Python alone costs on this machine, against which the server's own overhead is
+   measured.
 
 With `repeats` > 1, steps 1 and 2 alternate and the best of each is reported (each repeat too), so
 that load from other jobs on a shared machine hits both sides alike.
 
 `server_cpus` and `client_cpus` pin the server started here (and the echo) and this process to chosen
-cores (`slotvla_server.cpu_affinity`): on a small VM a wake-up across vCPUs costs about as much as the
+cores (`slotvla_bench.cpu_affinity`): on a small VM a wake-up across vCPUs costs about as much as the
 server's own code, so where each side runs is part of what is measured, and the JSON says where each ran.
 
 Optionally, N idle episodes are opened (one step each) to measure the server's resident memory
@@ -30,22 +32,21 @@ growth, which needs the server's pid (known when this module started the server 
 from __future__ import annotations
 
 import collections
-import json
+import contextlib
 import os
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from slotvla_client import PolicyClient
+from slotvla_server.spawn import ServerStartError, Spawned, spawned, spawned_server
 
-from slotvla_server.cpu_affinity import check_available, pin_calling_thread, pinned
-
-INSTRUCTION = "put the black bowl on the plate"
+from slotvla_bench.cpu_affinity import check_available, pinned
+from slotvla_bench.pairwise import interleaved_single, interleaved_summary
+from slotvla_bench.stats import p50, percentiles
+from slotvla_bench.synthetic import INSTRUCTION, open_episode, synthetic_episodes
 
 
 @dataclass(frozen=True)
@@ -85,129 +86,71 @@ class BenchConfig:
         if self.idle_episodes < 0:
             raise ValueError(f"idle_episodes is {self.idle_episodes}, expected >= 0")
 
-
-def percentiles(values_ms, qs=(50, 90, 99)) -> dict[str, float]:
-    """{"p50": ..., "p90": ..., "p99": ..., "mean": ...} of a list of milliseconds."""
-    arr = np.asarray(values_ms, dtype=np.float64)
-    out = {f"p{q}": round(float(np.percentile(arr, q)), 3) for q in qs}
-    out["mean"] = round(float(arr.mean()), 3)
-    return out
-
-
-def _die_with_parent() -> None:
-    """In the child (Linux): get SIGTERM when the bench process dies, so a killed run leaves no server."""
-    import contextlib
-    import ctypes
-    import signal
-
-    # without libc's prctl, stop() still ends the server on a normal exit
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # 1 = PR_SET_PDEATHSIG
+    def server_flags(self) -> list[str]:
+        """`slotvla serve` flags for the server the bench starts (beyond checkpoint, host and ports)."""
+        flags = []
+        if self.max_batch is not None:
+            flags += ["--max-batch", str(self.max_batch)]
+        if self.max_delay_ms is not None:
+            flags += ["--max-delay-ms", str(self.max_delay_ms)]
+        if self.torch_threads is not None:
+            flags += ["--torch-threads", str(self.torch_threads)]
+        return [*flags, "--max-episodes", str(max(4096, self.episodes + self.idle_episodes + 16))]
 
 
-class ChildServer:
-    """A server module run as `python -m MODULE ARGS --ready-file F` in a child process; stopped with
-    SIGTERM. The module writes F (JSON with at least `port` and `pid`) once it is serving."""
+class CallRecord(NamedTuple):
+    """One gRPC call of a round, as its answer reports it."""
 
-    def __init__(self, module: str, args: list[str], cpus: tuple[int, ...] | None = None) -> None:
-        """`cpus`: the cores the child runs on (None: those of this process)."""
-        self._dir = tempfile.TemporaryDirectory(prefix="slotvla-bench-")
-        self.ready_file = Path(self._dir.name) / "ready.json"
-        self.log_path = Path(self._dir.name) / "server.log"
-        cmd = [sys.executable, "-m", module, *args, "--ready-file", str(self.ready_file)]
-        self._log = open(self.log_path, "w")  # noqa: SIM115  (closed in stop())
-
-        def preexec() -> None:  # in the child, between fork and exec
-            _die_with_parent()
-            if cpus is not None:
-                pin_calling_thread(cpus)
-
-        linux = sys.platform.startswith("linux")
-        self.proc = subprocess.Popen(
-            cmd, stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=preexec if linux else None
-        )
-        self.info: dict = {}
-        self.port = self.pid = None
-
-    def wait_ready(self, timeout_s: float = 180.0):
-        """Block until the server wrote its ready file (it is serving then)."""
-        deadline = time.monotonic() + timeout_s
-        while not self.ready_file.exists():
-            if self.proc.poll() is not None:
-                raise RuntimeError(
-                    f"{self.proc.args[2]} exited with {self.proc.returncode}:\n{self.log_path.read_text()[-3000:]}"
-                )
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"{self.proc.args[2]} not ready after {timeout_s} s; log: {self.log_path}")
-            time.sleep(0.1)
-        self.info = json.loads(self.ready_file.read_text())
-        self.port, self.pid = self.info["port"], self.info["pid"]
-        return self
+    round_trip_ms: float
+    batch_size: int  # the model step it was batched into
+    queue_ms: float  # waiting in the server's batcher
+    inference_ms: float  # the server's model step
 
     @property
-    def target(self) -> str:
-        return f"127.0.0.1:{self.port}"
-
-    def stop(self) -> None:
-        """SIGTERM and wait (kill after 60 s)."""
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-        self._dir.cleanup()
+    def overhead_ms(self) -> float:
+        """Round trip minus batcher wait minus model step: client, wire and server code."""
+        return self.round_trip_ms - self.queue_ms - self.inference_ms
 
 
-class LocalServer(ChildServer):
-    """`slotvla serve` on free local ports; SIGTERM makes it drain gracefully."""
+class InProcessRun(NamedTuple):
+    """The same checkpoint stepped in this process (`_inprocess`)."""
 
-    def __init__(self, checkpoint: str, extra_args: list[str], cpus: tuple[int, ...] | None = None) -> None:
-        args = ["serve", "--checkpoint", checkpoint, "--host", "127.0.0.1", "--port", "0", "--metrics-port", "0"]
-        super().__init__("slotvla.cli", [*args, *extra_args], cpus)
-        self.metrics_port = None
-
-    def wait_ready(self, timeout_s: float = 180.0) -> LocalServer:
-        super().wait_ready(timeout_s)
-        self.metrics_port = self.info["metrics_port"]
-        return self
+    throughput: float  # steps/s over the batch sizes the server used
+    latencies_ms: list[float]  # one episode at batch 1
+    step_ms: list[float]  # each batch's model step
 
 
-def _synthetic(info, episodes: int, frames: int, seed: int = 0):
-    """Per episode: a few random upright frames per camera and proprio vectors, cycled over steps."""
-    rng = np.random.default_rng(seed)
-    size = info.image_size
-    obs = []
-    for _ in range(episodes):
-        imgs = [
-            {cam: rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for cam in info.cameras} for _ in range(frames)
-        ]
-        prop = rng.normal(0, 0.1, (frames, info.proprio_dim)).astype(np.float32)
-        obs.append((imgs, prop))
-    return obs
+@dataclass
+class Repeat:
+    """One gRPC round and, when the bench runs in-process too, the in-process run after it."""
+
+    wall_s: float
+    records: list[CallRecord]
+    cpu_busy_percent: float  # the machine's, during the gRPC round
+    inprocess: InProcessRun | None = None
+    inprocess_step_ms: list[float] | None = None  # per call, as the server's inference_ms: b times per batch of b
+
+    @property
+    def throughput(self) -> float:
+        return len(self.records) / self.wall_s
 
 
-def _open(client: PolicyClient, stream: bool, seed: int):
-    """An episode of the bench's instruction: steps by StreamEpisode (`stream`) or by unary Act."""
-    return (client.stream_episode if stream else client.start_episode)(INSTRUCTION, seed=seed)
-
-
-def _grpc_round(client: PolicyClient, obs, steps: int, encoding: str, seed0: int, stream: bool = False):
+def _grpc_round(
+    client: PolicyClient, obs, steps: int, encoding: str, seed0: int, stream: bool = False
+) -> tuple[float, list[CallRecord]]:
     """All episodes concurrently, one thread each -> (wall seconds, per-call records)."""
     barrier = threading.Barrier(len(obs) + 1)
-    records: list[list[tuple[float, int, float, float]]] = [[] for _ in obs]
+    records: list[list[CallRecord]] = [[] for _ in obs]
     errors: list[BaseException] = []
 
     def episode(i: int) -> None:
         imgs, prop = obs[i]
         try:
-            with _open(client, stream, seed0 + i) as ep:
+            with open_episode(client, stream, seed0 + i) as ep:
                 barrier.wait()
                 for k in range(steps):
                     r = ep.act(imgs[k % len(imgs)], prop[k % len(prop)], encoding=encoding)
-                    records[i].append((r.round_trip_ms, r.batch_size, r.queue_ms, r.inference_ms))
+                    records[i].append(CallRecord(r.round_trip_ms, r.batch_size, r.queue_ms, r.inference_ms))
         except BaseException as exc:
             errors.append(exc)
             barrier.abort()
@@ -234,9 +177,8 @@ def _batches_used(batch_sizes: list[int]) -> list[int]:
     return out
 
 
-def _inprocess(policy, obs, batches: list[int], single_steps: int):
-    """(throughput over `batches` in steps/s, batch-1 latencies in ms, each batch's step ms) for the
-    same checkpoint."""
+def _inprocess(policy, obs, batches: list[int], single_steps: int) -> InProcessRun:
+    """The same checkpoint in this process: steps/s over `batches`, batch-1 latencies, each batch's step."""
     spec = policy.spec
     states = [policy.new_episode(INSTRUCTION, i) for i in range(len(obs))]
     cams = list(spec.cameras)
@@ -275,101 +217,7 @@ def _inprocess(policy, obs, batches: list[int], single_steps: int):
         t0 = time.perf_counter()
         state = policy.step([state], images, proprio).states[0]
         lat.append((time.perf_counter() - t0) * 1e3)
-    return throughput, lat, step_ms
-
-
-def _interleaved_single(
-    client: PolicyClient, policy, obs, steps: int, encoding: str, floor_target=None, stream: bool = False
-):
-    """One episode over gRPC and one in-process, stepped in turn on the same frames -> per step
-    (ActResult of the gRPC call, in-process step ms). Then, with `floor_target` (a running grpc_floor
-    server), a second phase of the same length: an in-process step, then a floor call whose handler is
-    busy as long as that step took -> per step (in-process ms, floor round trip ms); else None.
-
-    The floor has a phase of its own so that in the first phase each side's model step follows the
-    other side's. With the echo inside each pair (gRPC, in-process, echo), the server's step followed
-    the echo's busy loop and the in-process step followed the server's step, and on this project's VM
-    the server's step came out slower than its pair. Nothing overlaps.
-    """
-    import grpc
-
-    from .grpc_floor import METHOD
-
-    pairs = _interleave(client, policy, obs, steps, encoding, stream)
-    if floor_target is None:
-        return pairs, None
-    with grpc.insecure_channel(floor_target, options=[("grpc.max_send_message_length", 64 * 2**20)]) as channel:
-        return pairs, _floor_pairs(policy, obs, steps, encoding, channel.unary_unary(METHOD))
-
-
-def _interleave(client, policy, obs, steps: int, encoding: str, stream: bool = False):
-    """The gRPC / in-process pairs of `_interleaved_single`."""
-    imgs, prop = obs[0]
-    cams = list(policy.spec.cameras)
-    state = policy.new_episode(INSTRUCTION, 0)
-    pairs = []
-    with _open(client, stream, 0) as ep:
-        for k in range(steps):
-            frame = imgs[k % len(imgs)]
-            r = ep.act(frame, prop[k % len(prop)], encoding=encoding)
-            images = np.stack([frame[c] for c in cams])[None]  # (1, n_cameras, H, W, 3)
-            t0 = time.perf_counter()
-            state = policy.step([state], images, prop[k % len(prop)][None]).states[0]
-            pairs.append((r, (time.perf_counter() - t0) * 1e3))
-    return pairs
-
-
-def _floor_pairs(policy, obs, steps: int, encoding: str, floor_call):
-    """The in-process / floor pairs of `_interleaved_single`; `floor_call` is the floor's method."""
-    from slotvla_client.images import act_request
-
-    from .grpc_floor import request_bytes
-
-    imgs, prop = obs[0]
-    cams = list(policy.spec.cameras)
-    # the same bytes the policy server gets
-    payloads = [
-        act_request("0" * 32, k, imgs[k], prop[k], encoding=encoding).SerializeToString() for k in range(len(imgs))
-    ]
-    floor_call(request_bytes(0.0, payloads[0]), timeout=60)  # connect before timing
-    state = policy.new_episode(INSTRUCTION, 0)
-    pairs = []
-    for k in range(steps):
-        frame = imgs[k % len(imgs)]
-        images = np.stack([frame[c] for c in cams])[None]
-        t0 = time.perf_counter()
-        state = policy.step([state], images, prop[k % len(prop)][None]).states[0]
-        inprocess_ms = (time.perf_counter() - t0) * 1e3
-        data = request_bytes(inprocess_ms, payloads[k % len(imgs)])
-        t0 = time.perf_counter()
-        floor_call(data, timeout=60)
-        pairs.append((inprocess_ms, (time.perf_counter() - t0) * 1e3))
-    return pairs
-
-
-def _interleaved_summary(pairs, floor_pairs=None) -> dict:
-    """The pairwise gap and what it is made of (see `_interleaved_single`)."""
-    rtt = [r.round_trip_ms for r, _ in pairs]
-    inproc = [i for _, i in pairs]
-    overhead = percentiles([r.round_trip_ms - r.queue_ms - r.inference_ms for r, _ in pairs])
-    out = {
-        "steps": len(pairs),
-        "latency_ms_p50": round(float(np.percentile(rtt, 50)), 3),
-        "inprocess_latency_ms_p50": round(float(np.percentile(inproc, 50)), 3),
-        "server_step_ms_p50": round(float(np.percentile([r.inference_ms for r, _ in pairs], 50)), 3),
-        "gap_ms": percentiles([g - i for g, i in zip(rtt, inproc, strict=True)]),
-        # the gap = the call's overhead + how much slower the server's step was than the paired one
-        "overhead_ms": overhead,
-        "server_step_minus_inprocess_ms": percentiles([r.inference_ms - i for r, i in pairs]),
-    }
-    if floor_pairs:
-        floor = percentiles([f - i for i, f in floor_pairs])  # the floor call's round trip minus its busy time
-        out["grpc_floor_overhead_ms"] = floor
-        # two phases, so no per-call pairing: the difference of their p50s and of their means
-        out["overhead_over_floor_ms"] = {k: round(overhead[k] - floor[k], 3) for k in ("p50", "mean")}
-        # beside the first phase's: drift of the machine between the two phases shows here
-        out["floor_phase_inprocess_latency_ms_p50"] = round(float(np.percentile([i for i, _ in floor_pairs], 50)), 3)
-    return out
+    return InProcessRun(throughput, lat, step_ms)
 
 
 def _state_bytes(metrics_port: int | None) -> float | None:
@@ -390,7 +238,7 @@ def _idle_memory(client: PolicyClient, info, pid: int, n: int, metrics_port: int
     import psutil
 
     proc = psutil.Process(pid)
-    obs = _synthetic(info, 1, 1, seed=1)[0]
+    obs = synthetic_episodes(info, 1, 1, seed=1)[0]
     rss0 = proc.memory_info().rss
     eps = []
     for i in range(n):
@@ -424,13 +272,13 @@ def _cpus_of(pid: int | None) -> list[int] | None:
         return None
 
 
-def _start_floor(log, cpus: tuple[int, ...] | None) -> ChildServer | None:
-    """The bare gRPC echo, serving; None (with a warning) if it would not start: the bench goes on."""
-    floor = ChildServer("slotvla_server.grpc_floor", [], cpus)
+def _start_floor(stack: contextlib.ExitStack, log, cpus: tuple[int, ...] | None) -> Spawned | None:
+    """The bare gRPC echo, serving until `stack` closes; None (with a warning) if it would not start:
+    the bench goes on."""
+    floor = spawned("slotvla_bench.grpc_floor", name="the gRPC floor server", timeout_s=60.0, cpus=cpus)
     try:
-        return floor.wait_ready(60.0)
-    except (RuntimeError, TimeoutError) as exc:
-        floor.stop()
+        return stack.enter_context(floor)
+    except ServerStartError as exc:
         log(f"warning: the gRPC floor server did not start, the bench goes on without it: {exc}")
         return None
 
@@ -442,34 +290,28 @@ def run_bench(cfg: BenchConfig, log=print) -> dict:
     load_before = round(psutil.cpu_percent(interval=1.0), 1)
     if load_before > 20:
         log(f"warning: the CPUs were {load_before}% busy before the run; other jobs skew both measurements")
-    server = floor = None
-    target, pid = cfg.target, cfg.server_pid
-    try:
+    with contextlib.ExitStack() as stack:  # closed in reverse: the floor first, then the server
+        server = floor = None
+        target, pid = cfg.target, cfg.server_pid
         if target is None:
-            extra = []
-            if cfg.max_batch is not None:
-                extra += ["--max-batch", str(cfg.max_batch)]
-            if cfg.max_delay_ms is not None:
-                extra += ["--max-delay-ms", str(cfg.max_delay_ms)]
-            if cfg.torch_threads is not None:
-                extra += ["--torch-threads", str(cfg.torch_threads)]
-            extra += ["--max-episodes", str(max(4096, cfg.episodes + cfg.idle_episodes + 16))]
             on = f" on CPUs {list(cfg.server_cpus)}" if cfg.server_cpus else ""
             log(f"starting slotvla serve on {cfg.checkpoint}{on} ...")
-            server = LocalServer(cfg.checkpoint, extra, cfg.server_cpus)
-            server.wait_ready()
+            server = stack.enter_context(spawned_server(cfg.checkpoint, *cfg.server_flags(), cpus=cfg.server_cpus))
             target, pid = server.target, server.pid
         # Started now, while this process has no gRPC or torch threads yet (it forks), and only beside a
         # server started here: a floor on loopback says nothing about a remote target.
         if server is not None and cfg.episodes == 1 and cfg.inprocess and cfg.grpc_floor:
-            floor = _start_floor(log, cfg.server_cpus)
+            floor = _start_floor(stack, log, cfg.server_cpus)
         with pinned(cfg.client_cpus):
-            return _measure(cfg, log, target, pid, server=server, floor=floor, load_before=load_before)
-    finally:
-        if floor is not None:
-            floor.stop()
-        if server is not None:
-            server.stop()
+            return _measure(
+                cfg,
+                log,
+                target,
+                pid,
+                metrics_port=server.metrics_port if server is not None else None,
+                floor_target=floor.target if floor is not None else None,
+                load_before=load_before,
+            )
 
 
 def _measure(
@@ -478,33 +320,55 @@ def _measure(
     target: str,
     pid: int | None,
     *,
-    server: LocalServer | None,
-    floor: ChildServer | None,
+    metrics_port: int | None,
+    floor_target: str | None,
     load_before: float,
 ) -> dict:
     """Everything once the servers are up: the rounds, the in-process runs, the pairs, the memory."""
-    import psutil
-
     client = PolicyClient(target, token=cfg.token, tls=cfg.tls_ca, timeout_s=120.0)
     client.wait_until_ready(60.0)
     info = client.model_info()
-    obs = _synthetic(info, cfg.episodes, cfg.frames)
-    policy = None
-    if cfg.inprocess:
-        import torch
-
-        from slotvla.policy import SlotVLAPolicy
-
-        if cfg.torch_threads:
-            torch.set_num_threads(cfg.torch_threads)
-        policy = SlotVLAPolicy.from_checkpoint(cfg.checkpoint)
-        if policy.spec.checkpoint_digest != info.checkpoint_digest:
-            log(f"warning: the server serves {info.checkpoint_digest}, not {policy.spec.checkpoint_digest}")
+    obs = synthetic_episodes(info, cfg.episodes, cfg.frames)
+    policy = _inprocess_policy(cfg, info, log) if cfg.inprocess else None
     if cfg.warmup_steps:
         log(f"warm-up: {cfg.episodes} episodes x {cfg.warmup_steps} steps")
         _grpc_round(client, obs, cfg.warmup_steps, cfg.encoding, seed0=10_000, stream=cfg.stream)
-    # gRPC and in-process alternate, so that a burst of load from other jobs hits both alike;
-    # the best of each is kept.
+    repeats = _repeats(cfg, log, client, obs, policy, target)
+    best = max(repeats, key=lambda one: one.throughput)
+    result = _grpc_summary(cfg, info, best, pid, load_before)
+    if policy is not None:
+        result.update(_inprocess_summary(repeats, best, result["latency_ms"]["p50"]))
+    if policy is not None and cfg.episodes == 1:
+        result.update(_paired_summary(cfg, log, client, policy, obs, floor_target))
+    if cfg.idle_episodes:
+        if pid is None:
+            raise ValueError(
+                "idle_episodes needs the server's pid: omit --target (bench starts it) or give --server-pid"
+            )
+        log(f"memory: {cfg.idle_episodes} idle episodes")
+        result["idle_memory"] = _idle_memory(client, info, pid, cfg.idle_episodes, metrics_port)
+    client.close()
+    return result
+
+
+def _inprocess_policy(cfg: BenchConfig, info, log):
+    """The checkpoint loaded in this process, with the bench's torch threads."""
+    import torch
+
+    from slotvla.policy import SlotVLAPolicy
+
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
+    policy = SlotVLAPolicy.from_checkpoint(cfg.checkpoint)
+    if policy.spec.checkpoint_digest != info.checkpoint_digest:
+        log(f"warning: the server serves {info.checkpoint_digest}, not {policy.spec.checkpoint_digest}")
+    return policy
+
+
+def _repeats(cfg: BenchConfig, log, client: PolicyClient, obs, policy, target: str) -> list[Repeat]:
+    """gRPC and in-process rounds in turn, so that a burst of load from other jobs hits both alike."""
+    import psutil
+
     repeats = []
     for rep in range(cfg.repeats):
         log(f"[{rep + 1}/{cfg.repeats}] gRPC: {cfg.episodes} episodes x {cfg.steps} steps against {target}")
@@ -512,33 +376,34 @@ def _measure(
         wall, records = _grpc_round(client, obs, cfg.steps, cfg.encoding, seed0=0, stream=cfg.stream)
         cpu1 = psutil.cpu_times()
         busy = 100.0 * (1 - (cpu1.idle - cpu0.idle) / max(1e-9, sum(cpu1) - sum(cpu0)))
-        one = {"wall": wall, "records": records, "throughput": len(records) / wall, "cpu_busy": busy}
+        one = Repeat(wall_s=wall, records=records, cpu_busy_percent=busy)
         if policy is not None:
             log(f"[{rep + 1}/{cfg.repeats}] in-process: the same checkpoint at the batch sizes the server used")
-            sizes = [r[1] for r in records]
-            batches = _batches_used(sizes)
-            one["inprocess"], one["lat1"], steps_ms = _inprocess(policy, obs, batches, single_steps=min(cfg.steps, 100))
-            # per call, as the server's inference_ms is: a batch of b counts b times
-            one["inprocess_step_ms"] = np.repeat(steps_ms, batches).tolist()
+            batches = _batches_used([r.batch_size for r in records])
+            one.inprocess = _inprocess(policy, obs, batches, single_steps=min(cfg.steps, 100))
+            one.inprocess_step_ms = np.repeat(one.inprocess.step_ms, batches).tolist()
         repeats.append(one)
-    best = max(repeats, key=lambda one: one["throughput"])
-    records = best["records"]
-    rtt = [r[0] for r in records]
-    sizes = [r[1] for r in records]
-    result: dict = {
+    return repeats
+
+
+def _grpc_summary(cfg: BenchConfig, info, best: Repeat, pid: int | None, load_before: float) -> dict:
+    """The gRPC side of the JSON, from the best round, and what was served where."""
+    records = best.records
+    sizes = [r.batch_size for r in records]
+    return {
         "episodes": cfg.episodes,
         "steps": cfg.steps,
         "total_steps": len(records),
-        "target": target if cfg.target else "local (started by bench)",
+        "target": cfg.target if cfg.target else "local (started by bench)",
         "encoding": cfg.encoding,
         "rpc": "StreamEpisode" if cfg.stream else "Act",
         "repeats": cfg.repeats,
-        "latency_ms": percentiles(rtt),
-        "queue_ms": percentiles([r[2] for r in records]),
-        "inference_ms": percentiles([r[3] for r in records]),
+        "latency_ms": percentiles([r.round_trip_ms for r in records]),
+        "queue_ms": percentiles([r.queue_ms for r in records]),
+        "inference_ms": percentiles([r.inference_ms for r in records]),
         # per call: round trip minus batcher wait minus model step = client, wire and server code
-        "overhead_ms": percentiles([r[0] - r[2] - r[3] for r in records]),
-        "throughput_steps_per_s": round(best["throughput"], 2),
+        "overhead_ms": percentiles([r.overhead_ms for r in records]),
+        "throughput_steps_per_s": round(best.throughput, 2),
         "mean_batch_size": round(float(np.mean(sizes)), 2),
         "model_steps": len(_batches_used(sizes)),
         "visual_tokens_per_step": int(info.visual_tokens_per_step),
@@ -551,63 +416,61 @@ def _measure(
         "server_device": info.device,
         "torch_threads": cfg.torch_threads,
         "cpu_busy_percent_before": load_before,
-        "cpu_busy_percent_during_grpc": round(best["cpu_busy"], 1),
+        "cpu_busy_percent_during_grpc": round(best.cpu_busy_percent, 1),
         "cpu_count": os.cpu_count(),
         # read back from the processes, not from the flags
         "server_cpus": _cpus_of(pid),
         "client_cpus": _cpus_of(os.getpid()),
     }
-    if policy is not None:
-        inproc = max(one["inprocess"] for one in repeats)
-        p50_1 = min(float(np.percentile(one["lat1"], 50)) for one in repeats)
-        back_to_back_gap = result["latency_ms"]["p50"] - p50_1
-        # The model step alone, the server's (each answer's inference_ms) against the same batches
-        # in-process; with one episode the interleaved pairs below replace both.
-        server_step = float(np.percentile([r[3] for r in records], 50))
-        inprocess_step = float(np.percentile(best["inprocess_step_ms"], 50))
-        result.update(
-            server_step_ms_p50=round(server_step, 3),
-            inprocess_step_ms_p50=round(inprocess_step, 3),
-            server_step_over_inprocess=round(server_step / inprocess_step, 3),
-            inprocess_throughput_steps_per_s=round(inproc, 2),
-            serving_efficiency=round(best["throughput"] / inproc, 3),
-            # each repeat's own ratio (its two halves ran back to back, under similar load); median
-            serving_efficiency_paired_median=round(
-                float(np.median([one["throughput"] / one["inprocess"] for one in repeats])), 3
-            ),
-            inprocess_latency_ms_p50=round(p50_1, 3),
-            # meaningful with --episodes 1: what gRPC, decoding and the batcher add to one step
-            grpc_minus_inprocess_p50_ms=round(back_to_back_gap, 3),
-            grpc_minus_inprocess_p50_ms_back_to_back=round(back_to_back_gap, 3),
-            each_repeat=[
-                {
-                    "throughput_steps_per_s": round(one["throughput"], 2),
-                    "inprocess_throughput_steps_per_s": round(one["inprocess"], 2),
-                    "serving_efficiency": round(one["throughput"] / one["inprocess"], 3),
-                    "latency_ms_p50": round(float(np.percentile([r[0] for r in one["records"]], 50)), 3),
-                    "inprocess_latency_ms_p50": round(float(np.percentile(one["lat1"], 50)), 3),
-                }
-                for one in repeats
-            ],
-        )
-    if policy is not None and cfg.episodes == 1:
-        then = ", then in-process steps paired with gRPC floor calls" if floor else ""
-        log(f"interleaved: 1 episode x {cfg.steps} steps, one gRPC call and one in-process step in turn{then}")
-        pairs, floor_pairs = _interleaved_single(
-            client, policy, obs, cfg.steps, cfg.encoding, floor.target if floor else None, cfg.stream
-        )
-        inter = result["interleaved"] = _interleaved_summary(pairs, floor_pairs)
-        result["grpc_minus_inprocess_p50_ms"] = inter["gap_ms"]["p50"]
-        result["server_step_ms_p50"] = inter["server_step_ms_p50"]
-        result["inprocess_step_ms_p50"] = inter["inprocess_latency_ms_p50"]
-        result["server_step_over_inprocess"] = round(inter["server_step_ms_p50"] / inter["inprocess_latency_ms_p50"], 3)
-    if cfg.idle_episodes:
-        if pid is None:
-            raise ValueError(
-                "idle_episodes needs the server's pid: omit --target (bench starts it) or give --server-pid"
-            )
-        log(f"memory: {cfg.idle_episodes} idle episodes")
-        metrics_port = server.metrics_port if server is not None else None
-        result["idle_memory"] = _idle_memory(client, info, pid, cfg.idle_episodes, metrics_port)
-    client.close()
-    return result
+
+
+def _inprocess_summary(repeats: list[Repeat], best: Repeat, grpc_p50_ms: float) -> dict:
+    """The in-process side of the JSON and its ratios to the gRPC side."""
+    inproc = max(one.inprocess.throughput for one in repeats)
+    p50_1 = min(float(np.percentile(one.inprocess.latencies_ms, 50)) for one in repeats)
+    # The model step alone, the server's (each answer's inference_ms) against the same batches
+    # in-process; with one episode the interleaved pairs (`_paired_summary`) replace both.
+    server_step = float(np.percentile([r.inference_ms for r in best.records], 50))
+    inprocess_step = float(np.percentile(best.inprocess_step_ms, 50))
+    return {
+        "server_step_ms_p50": round(server_step, 3),
+        "inprocess_step_ms_p50": round(inprocess_step, 3),
+        "server_step_over_inprocess": round(server_step / inprocess_step, 3),
+        "inprocess_throughput_steps_per_s": round(inproc, 2),
+        "serving_efficiency": round(best.throughput / inproc, 3),
+        # each repeat's own ratio (its two halves ran back to back, under similar load); median
+        "serving_efficiency_paired_median": round(
+            float(np.median([one.throughput / one.inprocess.throughput for one in repeats])), 3
+        ),
+        "inprocess_latency_ms_p50": round(p50_1, 3),
+        # meaningful with --episodes 1: what gRPC, decoding and the batcher add to one step, as the
+        # difference of two p50s measured one after the other (the paired figure is beside it then)
+        "grpc_minus_inprocess_p50_ms": round(grpc_p50_ms - p50_1, 3),
+        "grpc_minus_inprocess_p50_ms_back_to_back": round(grpc_p50_ms - p50_1, 3),
+        "each_repeat": [
+            {
+                "throughput_steps_per_s": round(one.throughput, 2),
+                "inprocess_throughput_steps_per_s": round(one.inprocess.throughput, 2),
+                "serving_efficiency": round(one.throughput / one.inprocess.throughput, 3),
+                "latency_ms_p50": p50([r.round_trip_ms for r in one.records]),
+                "inprocess_latency_ms_p50": p50(one.inprocess.latencies_ms),
+            }
+            for one in repeats
+        ],
+    }
+
+
+def _paired_summary(cfg: BenchConfig, log, client: PolicyClient, policy, obs, floor_target: str | None) -> dict:
+    """With one episode: the interleaved pairs (`slotvla_bench.pairwise`); their model steps replace the
+    back-to-back ones of `_inprocess_summary`."""
+    then = ", then in-process steps paired with gRPC floor calls" if floor_target else ""
+    log(f"interleaved: 1 episode x {cfg.steps} steps, one gRPC call and one in-process step in turn{then}")
+    pairs, floor_pairs = interleaved_single(client, policy, obs, cfg.steps, cfg.encoding, floor_target, cfg.stream)
+    inter = interleaved_summary(pairs, floor_pairs)
+    return {
+        "interleaved": inter,
+        "grpc_minus_inprocess_p50_ms": inter["gap_ms"]["p50"],
+        "server_step_ms_p50": inter["server_step_ms_p50"],
+        "inprocess_step_ms_p50": inter["inprocess_latency_ms_p50"],
+        "server_step_over_inprocess": round(inter["server_step_ms_p50"] / inter["inprocess_latency_ms_p50"], 3),
+    }

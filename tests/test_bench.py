@@ -1,5 +1,5 @@
 """`slotvla bench` end to end on a tiny run: it starts a real server, drives it over gRPC, steps the same
-checkpoint in-process, and writes one JSON object with the keys the issue names (values not timed)."""
+checkpoint in-process, and writes one JSON object with the keys it documents (values not timed)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,11 @@ import os
 import numpy as np
 import pytest
 from slotvla_client.results import ActResult
-from slotvla_server.benchmark import BenchConfig, _batches_used, _interleaved_summary, percentiles
-from slotvla_server.cpu_affinity import available_cpus
+
+from slotvla_bench.cpu_affinity import available_cpus
+from slotvla_bench.pairwise import FloorPair, Pair, interleaved_summary
+from slotvla_bench.serving import BenchConfig, _batches_used
+from slotvla_bench.stats import percentiles
 
 
 @pytest.fixture(scope="module")
@@ -124,9 +127,9 @@ def _answer(round_trip_ms: float, inference_ms: float) -> ActResult:
 
 def test_the_gap_splits_into_overhead_and_step_and_the_floor_comes_from_its_own_phase():
     # gRPC calls of 14, 15, 16 ms (0.25 queued, steps of 12.5, 13, 13) against in-process steps of 12, 12, 13
-    pairs = [(_answer(14.0, 12.5), 12.0), (_answer(15.0, 13.0), 12.0), (_answer(16.0, 13.0), 13.0)]
-    floor_pairs = [(12.0, 13.0), (11.0, 12.5), (13.0, 13.5)]  # in-process ms, then the echo's round trip
-    s = _interleaved_summary(pairs, floor_pairs)
+    pairs = [Pair(_answer(14.0, 12.5), 12.0), Pair(_answer(15.0, 13.0), 12.0), Pair(_answer(16.0, 13.0), 13.0)]
+    floor_pairs = [FloorPair(12.0, 13.0), FloorPair(11.0, 12.5), FloorPair(13.0, 13.5)]  # in-process, echo's trip
+    s = interleaved_summary(pairs, floor_pairs)
     assert s["steps"] == 3 and s["gap_ms"]["p50"] == 3.0  # 2, 3, 3
     assert s["latency_ms_p50"] == 15.0 and s["inprocess_latency_ms_p50"] == 12.0
     assert s["floor_phase_inprocess_latency_ms_p50"] == 12.0  # 12, 11, 13
@@ -136,4 +139,4 @@ def test_the_gap_splits_into_overhead_and_step_and_the_floor_comes_from_its_own_
     assert s["grpc_floor_overhead_ms"]["p50"] == 1.0  # 1, 1.5, 0.5
     # p50 1.75 - 1.0; mean 1.917 - 1.0 (equal to the mean of differences, as means are)
     assert s["overhead_over_floor_ms"] == {"p50": 0.75, "mean": 0.917}
-    assert "grpc_floor_overhead_ms" not in _interleaved_summary(pairs, None)
+    assert "grpc_floor_overhead_ms" not in interleaved_summary(pairs, None)

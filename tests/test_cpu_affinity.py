@@ -7,8 +7,9 @@ import sys
 import threading
 
 import pytest
-from slotvla_server.benchmark import ChildServer
-from slotvla_server.cpu_affinity import available_cpus, check_available, parse_cpus, pinned
+from slotvla_server.spawn import spawned
+
+from slotvla_bench.cpu_affinity import available_cpus, check_available, parse_cpus, pinned
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="CPU pinning is Linux only")
 ALL = available_cpus() if sys.platform.startswith("linux") else (0,)
@@ -75,11 +76,8 @@ def test_pinned_without_a_list_changes_nothing():
 
 @needs_two
 def test_a_child_server_runs_all_its_threads_on_the_cores_it_was_given():
-    server = ChildServer("slotvla_server.grpc_floor", [], cpus=(ALL[0],)).wait_ready(60)
-    try:
+    with spawned("slotvla_bench.grpc_floor", cpus=(ALL[0],), timeout_s=60) as server:
         tasks = os.listdir(f"/proc/{server.pid}/task")
         assert len(tasks) > 1  # gRPC's own threads too
         assert all(os.sched_getaffinity(int(tid)) == {ALL[0]} for tid in tasks)
-    finally:
-        server.stop()
     assert os.sched_getaffinity(0) == set(ALL)

@@ -6,13 +6,14 @@ import time
 
 import grpc
 import pytest
-from slotvla_server.benchmark import ChildServer
-from slotvla_server.grpc_floor import METHOD, request_bytes
+from slotvla_server.spawn import ServerStartError, spawned
+
+from slotvla_bench.grpc_floor import METHOD, request_bytes
 
 
 def test_the_floor_server_stays_busy_as_long_as_asked_and_answers_its_reply_size():
-    server = ChildServer("slotvla_server.grpc_floor", ["--reply-bytes", "100"]).wait_ready(60)
-    try:
+    with spawned("slotvla_bench.grpc_floor", "--reply-bytes", "100", timeout_s=60) as server:
+        assert not METHOD.startswith("/slotvla.v1.")  # a benchmark's own service, not in the product's
         with grpc.insecure_channel(server.target) as channel:
             call = channel.unary_unary(METHOD)
             assert call(request_bytes(0.0, b""), timeout=30) == bytes(100)
@@ -22,9 +23,7 @@ def test_the_floor_server_stays_busy_as_long_as_asked_and_answers_its_reply_size
             took_ms = (time.perf_counter() - t0) * 1e3
         assert answer == bytes(100)
         assert took_ms >= 40.0
-    finally:
-        server.stop()
-    assert server.proc.returncode is not None
+    assert server.process.returncode is not None
 
 
 def test_a_negative_or_nan_busy_time_is_refused():
@@ -35,10 +34,9 @@ def test_a_negative_or_nan_busy_time_is_refused():
 
 
 def test_a_server_that_dies_before_it_is_ready_is_reported_with_its_log():
-    server = ChildServer("slotvla_server.grpc_floor", ["--port", "not-a-port"])
-    try:
-        with pytest.raises(RuntimeError, match=r"slotvla_server\.grpc_floor exited with 2") as err:
-            server.wait_ready(60)
-    finally:
-        server.stop()
+    with (
+        pytest.raises(ServerStartError, match=r"python -m slotvla_bench\.grpc_floor exited with code 2") as err,
+        spawned("slotvla_bench.grpc_floor", "--port", "not-a-port", timeout_s=60),
+    ):
+        pass
     assert "invalid int value: 'not-a-port'" in str(err.value)

@@ -3,7 +3,7 @@
     slotvla bench --checkpoint CKPT --episodes 32 --steps 200 --json results/bench.json
 
 Without `--target`, it starts `slotvla serve` on free local ports and stops it afterwards. Progress
-goes to stderr; `--json` writes one JSON object (stdout, or FILE). See slotvla_server.benchmark.
+goes to stderr; `--json` writes one JSON object (stdout, or FILE). See slotvla_bench.serving.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _cpus(text: str) -> tuple[int, ...]:
-    from slotvla_server.cpu_affinity import parse_cpus
+    from slotvla_bench.cpu_affinity import parse_cpus
 
     try:
         return parse_cpus(text)
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from slotvla_server.torch_threads import prefer_passive_openmp
 
     prefer_passive_openmp()  # the in-process run waits as the server it is compared with does
-    from slotvla_server.benchmark import BenchConfig, run_bench
+    from slotvla_bench.serving import BenchConfig, run_bench
 
     try:
         cfg = BenchConfig(
