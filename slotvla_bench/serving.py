@@ -7,11 +7,11 @@
    server used: that is the ceiling serving can reach, and `serving_efficiency` is the ratio.
 3. One episode in-process at batch 1 gives the latency floor (`inprocess_latency_ms_p50`).
 4. With one episode, a last phase alternates one gRPC call and one in-process step of the same frames,
-   pair by pair (`slotvla_bench.pairwise`): `grpc_minus_inprocess_p50_ms` is the median of the
+   pair by pair (`slotvla_bench.pairwise`): `grpc_minus_inprocess_p50_ms_paired` is the median of the
    per-pair differences. A difference of two ~12 ms latencies measured minutes apart moves by more than
    the 2 ms it is meant to show on a shared VM (the machine's speed drifts from minute to minute);
-   measured pairwise, the drift and the cache state hit both sides of each pair alike. The back-to-back
-   figure is kept beside it.
+   measured pairwise, the drift and the cache state hit both sides of each pair alike. The difference
+   of the p50s of steps 1 and 3, `grpc_minus_inprocess_p50_ms_back_to_back`, is kept beside it.
    The floor comparison below is across two phases (a difference of p50s and of means), not paired.
    When the bench started the server itself, a second phase as long pairs each in-process step with a
    call to a bare `grpc.aio` echo (`slotvla_bench.grpc_floor`) whose handler is busy as long as that
@@ -445,7 +445,6 @@ def _inprocess_summary(repeats: list[Repeat], best: Repeat, grpc_p50_ms: float) 
         "inprocess_latency_ms_p50": round(p50_1, 3),
         # meaningful with --episodes 1: what gRPC, decoding and the batcher add to one step, as the
         # difference of two p50s measured one after the other (the paired figure is beside it then)
-        "grpc_minus_inprocess_p50_ms": round(grpc_p50_ms - p50_1, 3),
         "grpc_minus_inprocess_p50_ms_back_to_back": round(grpc_p50_ms - p50_1, 3),
         "each_repeat": [
             {
@@ -469,7 +468,8 @@ def _paired_summary(cfg: BenchConfig, log, client: PolicyClient, policy, obs, fl
     inter = interleaved_summary(pairs, floor_pairs)
     return {
         "interleaved": inter,
-        "grpc_minus_inprocess_p50_ms": inter["gap_ms"]["p50"],
+        # the median of the per-pair differences of the round trip and the in-process step
+        "grpc_minus_inprocess_p50_ms_paired": inter["gap_ms"]["p50"],
         "server_step_ms_p50": inter["server_step_ms_p50"],
         "inprocess_step_ms_p50": inter["inprocess_latency_ms_p50"],
         "server_step_over_inprocess": round(inter["server_step_ms_p50"] / inter["inprocess_latency_ms_p50"], 3),

@@ -94,8 +94,9 @@ def test_one_episode_bench_measures_the_gap_pairwise(checkpoint, tmp_path):
     assert pairs["steps"] == 6
     assert pairs["latency_ms_p50"] > 0 and pairs["inprocess_latency_ms_p50"] > 0
     assert pairs["gap_ms"]["p50"] <= pairs["gap_ms"]["p90"]
-    # the headline gap is the pairwise one; the back-to-back difference of p50s stays beside it
-    assert r["grpc_minus_inprocess_p50_ms"] == pairs["gap_ms"]["p50"]
+    # the pairwise gap and the back-to-back difference of p50s, each under its own key
+    assert r["grpc_minus_inprocess_p50_ms_paired"] == pairs["gap_ms"]["p50"]
+    assert "grpc_minus_inprocess_p50_ms" not in r
     # the model step alone, the server's against its in-process pair, from the same pairs
     assert r["server_step_ms_p50"] == pairs["server_step_ms_p50"] > 0
     assert r["inprocess_step_ms_p50"] == pairs["inprocess_latency_ms_p50"]

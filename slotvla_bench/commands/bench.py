@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             "server_step_ms_p50",
             "inprocess_step_ms_p50",
             "server_step_over_inprocess",
-            "grpc_minus_inprocess_p50_ms",
+            "grpc_minus_inprocess_p50_ms_paired",
             "grpc_minus_inprocess_p50_ms_back_to_back",
             "interleaved",
             "mean_batch_size",
