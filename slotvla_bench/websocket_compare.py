@@ -1,9 +1,9 @@
 """SlotVLA Serve against a plain websocket + msgpack policy server, same checkpoint, same client load.
 
-    python -m benchmarks.websocket_compare --checkpoint checkpoints/slotvla-orc-tiny \
+    python -m slotvla_bench.websocket_compare --checkpoint checkpoints/slotvla-orc-tiny \
         [--clients 1,4,16] [--steps 100] [--rounds 1] [--json FILE]
 
-Starts both servers on loopback (`slotvla serve` on its defaults, `benchmarks/websocket_server.py` with
+Starts both servers on loopback (`slotvla serve` on its defaults, `slotvla_bench/websocket_server.py` with
 its one torch thread), then for each load C runs C client threads in this process, one episode of
 `--steps` steps each, against the websocket server, `slotvla serve` over unary Act and over
 StreamEpisode, in turn, so the machine's drift hits all three alike. Prints calls/s (all calls over the
@@ -13,6 +13,7 @@ wall time) and the p50 round trip side by side, and one JSON object with `--json
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import sys
@@ -22,7 +23,7 @@ import time
 import msgpack
 import numpy as np
 from slotvla_client import PolicyClient
-from slotvla_server.benchmark import ChildServer, LocalServer
+from slotvla_server.spawn import spawned, spawned_server
 from websockets.sync.client import connect
 
 INSTRUCTION = "put the black bowl on the plate"
@@ -105,11 +106,10 @@ def compare(checkpoint: str, clients: list[int], steps: int, rounds: int, log=pr
     """Both servers up, each load in turn on each -> {"clients": {C: {websocket, unary, streamed}}}."""
     import psutil
 
-    ws = ChildServer("benchmarks.websocket_server", ["--checkpoint", checkpoint, "--port", "0"])
-    ours = LocalServer(checkpoint, [])
-    try:
-        ws.wait_ready()
-        ours.wait_ready()
+    with contextlib.ExitStack() as stack:  # both stopped on the way out, ours first
+        ws_args = ("--checkpoint", checkpoint, "--port", "0")
+        ws = stack.enter_context(spawned("slotvla_bench.websocket_server", *ws_args, name="the websocket server"))
+        ours = stack.enter_context(spawned_server(checkpoint))
         client = PolicyClient(ours.target, timeout_s=120.0)
         info = client.model_info()
         url = f"ws://127.0.0.1:{ws.port}"
@@ -133,9 +133,6 @@ def compare(checkpoint: str, clients: list[int], steps: int, rounds: int, log=pr
             log(_row(c, best))
         client.close()
         return out
-    finally:
-        ours.stop()
-        ws.stop()
 
 
 def _row(c: int, r: dict) -> str:

@@ -1,8 +1,8 @@
-"""The baseline that `benchmarks/websocket_compare.py` measures SlotVLA Serve against: a plain websocket
+"""The baseline that `slotvla_bench/websocket_compare.py` measures SlotVLA Serve against: a plain websocket
 policy server of the kind robot-learning code runs today (asyncio, msgpack, one blocking step per
 message, one torch thread), with the same `SlotVLAPolicy` inside. A benchmark stand-in, not a product.
 
-    python -m benchmarks.websocket_server --checkpoint DIR [--port 0] [--ready-file F]
+    python -m slotvla_bench.websocket_server --checkpoint DIR [--port 0] [--ready-file F]
 
 One connection is one episode. The first message is {"instruction": str, "seed": int}; every later one
 is {"image": raw (n_cameras, H, W, 3) uint8 bytes, "proprio": raw float32 bytes}, answered

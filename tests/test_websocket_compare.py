@@ -1,16 +1,13 @@
-"""benchmarks/websocket_compare.py: the websocket baseline serves the same policy, and the comparison
+"""slotvla_bench.websocket_compare: the websocket baseline serves the same policy, and the comparison
 reports every server at every load."""
 
 from __future__ import annotations
-
-import importlib
-from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from slotvla_bench import websocket_compare
 
 
 @pytest.fixture(scope="module")
@@ -22,15 +19,8 @@ def checkpoint(tmp_path_factory):
     return out
 
 
-@pytest.fixture()
-def compare_module(monkeypatch):
-    monkeypatch.chdir(ROOT)  # the servers are started as `python -m benchmarks.<name>`
-    monkeypatch.syspath_prepend(str(ROOT))
-    return importlib.import_module("benchmarks.websocket_compare")
-
-
-def test_the_websocket_baseline_answers_what_the_policy_answers_in_process(checkpoint, compare_module):
-    from slotvla_server.benchmark import ChildServer
+def test_the_websocket_baseline_answers_what_the_policy_answers_in_process(checkpoint):
+    from slotvla_server.spawn import spawned
     from websockets.sync.client import connect
 
     from slotvla.policy import SlotVLAPolicy
@@ -47,22 +37,20 @@ def test_the_websocket_baseline_answers_what_the_policy_answers_in_process(check
         state = r.states[0]
         expected.append(r.actions[0])
 
-    server = ChildServer("benchmarks.websocket_server", ["--checkpoint", str(checkpoint), "--port", "0"])
-    try:
-        server.wait_ready()
-        with connect(f"ws://127.0.0.1:{server.port}") as ws:
-            ws.send(msgpack.packb({"instruction": "open the drawer", "seed": 7}))
-            got = []
-            for images in frames:
-                ws.send(msgpack.packb({"image": images.tobytes(), "proprio": proprio.tobytes()}))
-                got.append(np.frombuffer(msgpack.unpackb(ws.recv())["action"], np.float32))
-    finally:
-        server.stop()
+    with (
+        spawned("slotvla_bench.websocket_server", "--checkpoint", str(checkpoint), "--port", "0") as server,
+        connect(f"ws://127.0.0.1:{server.port}") as ws,
+    ):
+        ws.send(msgpack.packb({"instruction": "open the drawer", "seed": 7}))
+        got = []
+        for images in frames:
+            ws.send(msgpack.packb({"image": images.tobytes(), "proprio": proprio.tobytes()}))
+            got.append(np.frombuffer(msgpack.unpackb(ws.recv())["action"], np.float32))
     np.testing.assert_array_equal(np.stack(got), np.stack(expected))
 
 
-def test_the_comparison_reports_each_server_at_each_load(checkpoint, compare_module):
-    r = compare_module.compare(str(checkpoint), [1, 2], steps=3, rounds=1, log=lambda m: None)
+def test_the_comparison_reports_each_server_at_each_load(checkpoint):
+    r = websocket_compare.compare(str(checkpoint), [1, 2], steps=3, rounds=1, log=lambda m: None)
     assert set(r["clients"]) == {"1", "2"} and r["steps"] == 3
     for row in r["clients"].values():
         for name in ("websocket", "slotvla_unary", "slotvla_streamed"):
