@@ -1,6 +1,6 @@
 """Hostile-input fuzz of a live `slotvla serve` (fresh tiny checkpoint) over loopback; prints JSON.
 
-    python benchmarks/fuzz.py [--requests 20000] [--oversized 2000] [--seed 0] [--threads 8] [--json]
+    python -m slotvla_bench.fuzz [--requests 20000] [--oversized 2000] [--seed 0] [--threads 8] [--json]
 
 Starts the server as a child process with a token, then sends `--requests` calls drawn from a mix of
 hostile kinds (random and truncated bytes with and without the token, invalid UTF-8, values of 20,000
@@ -23,7 +23,6 @@ import contextlib
 import json
 import os
 import random
-import subprocess
 import sys
 import tempfile
 import threading
@@ -39,6 +38,7 @@ import psutil
 from slotvla_client._proto import policy_pb2 as pb
 from slotvla_client._proto import policy_pb2_grpc as pb_grpc
 from slotvla_client.images import encode_image
+from slotvla_server.spawn import spawned_server
 
 TOKEN = "fuzz-token-0123456789"
 AUTH = (("authorization", f"Bearer {TOKEN}"),)
@@ -47,23 +47,12 @@ SERVICE = "/slotvla.v1.PolicyService/"
 MAX_DETAILS = 1024
 
 
-def start_server(checkpoint: Path, folder: Path) -> tuple[subprocess.Popen, dict, Path]:
-    """`slotvla serve` in a child process with a token, metrics on loopback -> (process, ready, log)."""
-    ready, log_path = folder / "ready.json", folder / "server.log"
+def start_server(checkpoint: Path, log_path: Path):
+    """`slotvla serve` in a child process with a token, metrics on loopback, until SERVING (a context
+    manager yielding `slotvla_server.spawn.Spawned`); its log goes to `log_path`."""
     env = dict(os.environ, SLOTVLA_METRICS_HOST="127.0.0.1")
-    with open(log_path, "w") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", str(checkpoint), "--host", "127.0.0.1",
-             "--port", "0", "--metrics-port", "0", "--token", TOKEN, "--max-message-bytes", str(MAX_MESSAGE_BYTES),
-             "--idle-ttl-s", "600", "--max-delay-ms", "0", "--ready-file", str(ready)],
-            stdout=log, stderr=subprocess.STDOUT, env=env,
-        )  # fmt: skip
-    give_up = time.monotonic() + 300
-    while not ready.exists():
-        if proc.poll() is not None or time.monotonic() > give_up:
-            raise RuntimeError(f"the server did not start: {log_path.read_text()[-2000:]}")
-        time.sleep(0.1)
-    return proc, json.loads(ready.read_text()), log_path
+    flags = ("--token", TOKEN, "--max-message-bytes", str(MAX_MESSAGE_BYTES), "--idle-ttl-s", "600")
+    return spawned_server(checkpoint, *flags, "--max-delay-ms", "0", env=env, log_path=log_path, timeout_s=300)
 
 
 class Fuzzer:
@@ -260,12 +249,13 @@ def run(requests: int, n_oversized: int, seed: int, threads: int, checkpoint: Pa
                 made = slotvla_main(["init", "--variant", "orc", "--preset", "tiny", "--out", str(checkpoint)])
             if made != 0:
                 raise RuntimeError("slotvla init failed")
-        proc, ready, log_path = start_server(checkpoint, folder)
-        server = psutil.Process(proc.pid)
-        rss = {"start": server.memory_info().rss / 2**20}
-        options = [("grpc.max_send_message_length", 64 * 2**20), ("grpc.max_receive_message_length", 64 * 2**20)]
-        try:
-            with grpc.insecure_channel(f"127.0.0.1:{ready['port']}", options=options) as channel:
+        log_path = folder / "server.log"
+        with start_server(checkpoint, log_path) as served:
+            proc = served.process
+            server = psutil.Process(proc.pid)
+            rss = {"start": server.memory_info().rss / 2**20}
+            options = [("grpc.max_send_message_length", 64 * 2**20), ("grpc.max_receive_message_length", 64 * 2**20)]
+            with grpc.insecure_channel(served.target, options=options) as channel:
                 stub = pb_grpc.PolicyServiceStub(channel)
                 info = stub.GetModelInfo(pb.GetModelInfoRequest(), metadata=AUTH, timeout=30)
                 fuzzer = Fuzzer(channel, info, seed)
@@ -310,14 +300,10 @@ def run(requests: int, n_oversized: int, seed: int, threads: int, checkpoint: Pa
                 rss["after_idle"] = server.memory_info().rss / 2**20
                 ep = [fuzzer.start(), 0]
                 still_serving = fuzzer.call("Act", fuzzer.good_request(ep))[0] == "OK"
-            counted = scrape(ready["metrics_port"])
+            counted = scrape(served.metrics_port)
             sent = dict(fuzzer.calls)
             uncounted = {m: n - counted.get(m, 0.0) for m, n in sent.items() if counted.get(m, 0.0) != n}
             crashes = int(proc.poll() is not None or not still_serving)
-        finally:
-            if proc.poll() is None:
-                proc.terminate()
-                proc.wait(60)
         log = log_path.read_text()
     return {
         "requests": requests,

@@ -1,4 +1,4 @@
-"""benchmarks/fuzz.py against a live `slotvla serve`: a few thousand hostile calls all get a documented
+"""slotvla_bench.fuzz against a live `slotvla serve`: a few thousand hostile calls all get a documented
 code with a short message naming the field, every call is counted, the log holds no traceback; and
 600 requests over the size limit (half without the token) leave the server's RSS where it was."""
 
@@ -9,11 +9,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "fuzz.py"
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = [sys.executable, "-m", "slotvla_bench.fuzz"]
 
 
 def fuzz(*args: str) -> dict:
-    out = subprocess.run([sys.executable, str(SCRIPT), "--json", *args], capture_output=True, text=True, timeout=600)
+    out = subprocess.run([*SCRIPT, "--json", *args], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout)
 
