@@ -1,8 +1,8 @@
 """GPU check of the paper-scale path: DINOv2 + SigLIP + Llama-2 from local folders, LoRA, bf16, served.
 
-    python benchmarks/paper_scale.py [--variant orc] [--vision DIR | --dino DIR --siglip DIR] [--llm DIR]
-                                     [--work DIR] [--steps 20] [--train-batch 2] [--json FILE|-]
-    python benchmarks/paper_scale.py --tiny --device cpu     # the same code on tiny random bases (CPU)
+    python -m slotvla_bench.paper_scale [--variant orc] [--vision DIR | --dino DIR --siglip DIR] [--llm DIR]
+                                         [--work DIR] [--steps 20] [--train-batch 2] [--json FILE|-]
+    python -m slotvla_bench.paper_scale --tiny --device cpu     # the same code on tiny random bases (CPU)
 
 On a CUDA machine it builds the paper preset on the given pretrained folders, or, without them, on
 random-weight folders of the paper's shapes written under --work (DINOv2-L/14, SigLIP-So400M/14 at
@@ -24,9 +24,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -35,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from slotvla_server.spawn import spawned_server
 from torch.utils.data import Dataset
 
 from slotvla.model.config import DINOV2_LARGE, LLAMA2_7B, SIGLIP_SO400M, preset_config, with_bases
@@ -129,22 +128,12 @@ def train_stage(model, stage: int, out: Path, runtime, args) -> dict:
     }
 
 
-def serve(checkpoint: Path, device: str, work: Path) -> tuple[subprocess.Popen, str]:
-    """Start `slotvla serve --device DEVICE` on loopback; returns the process and its target once SERVING."""
-    ready = work / "ready.json"
-    ready.unlink(missing_ok=True)
-    log = open(work / "server.log", "w")  # noqa: SIM115  (the server outlives this function)
-    cmd = [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", str(checkpoint), "--device", device,
-           "--host", "127.0.0.1", "--port", "0", "--metrics-port", "-1", "--max-batch", "16",
-           "--ready-file", str(ready)]
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ))
-    deadline = time.monotonic() + 1800
-    while not ready.exists():
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            raise SystemExit(f"slotvla serve did not start:\n{(work / 'server.log').read_text()[-4000:]}")
-        time.sleep(0.2)
-    return proc, f"127.0.0.1:{json.loads(ready.read_text())['port']}"
+def serve(checkpoint: Path, device: str, work: Path):
+    """`slotvla serve --device DEVICE` on loopback, until SERVING: a context manager yielding
+    `slotvla_server.spawn.Spawned`; the server's log is work/server.log."""
+    flags = ("--device", device, "--max-batch", "16")
+    log_path = work / "server.log"
+    return spawned_server(checkpoint, *flags, metrics_port=-1, log_path=log_path, timeout_s=1800, stop_timeout_s=120)
 
 
 def served_latency(target: str, batch: int, steps: int, size: int) -> list[float]:
@@ -276,17 +265,13 @@ def main(argv: list[str] | None = None) -> int:
     decoder_tokens = cfg.visual_tokens_per_step + len(model.tokenizer.encode(INSTRUCTION)) + 1 + cfg.action_dim - 1
     del model
     free(device)
-    proc, target = serve(work / "stage2", str(device), work)
-    try:
+    with serve(work / "stage2", str(device), work) as served:
         for batch in (1, 16):
-            times = served_latency(target, batch, args.steps, cfg.image_size)
+            times = served_latency(served.target, batch, args.steps, cfg.image_size)
             report[f"served_b{batch}_step_ms_p50"] = ms(times)
             per_s = batch / statistics.median(times)  # episode steps per second
             report[f"served_b{batch}_action_tokens_per_s"] = round(per_s * cfg.action_dim, 1)
             report[f"served_b{batch}_decoder_tokens_per_s"] = round(per_s * decoder_tokens, 1)
-    finally:
-        proc.terminate()
-        proc.wait(timeout=120)
     from slotvla.policy import SlotVLAPolicy
 
     policy = SlotVLAPolicy.from_checkpoint(work / "stage2", device)

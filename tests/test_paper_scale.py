@@ -12,7 +12,6 @@ import json
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -199,39 +198,23 @@ def test_trains_both_stages_saves_only_trained_parts_and_serves_over_grpc(bases,
 
     # served by `slotvla serve --device cpu` over gRPC on loopback: ModelInfo names the bases, 5 steps act alike
     from slotvla_client import PolicyClient
+    from slotvla_server.spawn import spawned_server
 
-    proc, target = _serve(ckpt, tmp_path)
-    try:
-        with PolicyClient(target, timeout_s=60.0) as client:
-            info = client.model_info()
-            assert info.device == "cpu" and info.compute_dtype == "float32" and info.preset == "paper"
-            assert {(b.role, b.path, b.digest) for b in info.bases} == {
-                (r, e["path"], e["digest"]) for r, e in model.cfg.bases.items()
-            }
-            with client.start_episode(INSTRUCTION, seed=3) as episode:
-                for t in range(5):
-                    served = episode.act({"agentview": images[t, 0, 0]}, proprio[t, 0])
-                    np.testing.assert_allclose(served.values, local[t], atol=1e-5)
-                    assert served.tokens["language"] == len(policy.tokenizer.encode(INSTRUCTION))
-    finally:
-        proc.terminate()
-        assert proc.wait(timeout=60) == 0
-
-
-def _serve(ckpt: Path, tmp_path: Path) -> tuple[subprocess.Popen, str]:
-    ready = tmp_path / "ready.json"
-    log = open(tmp_path / "server.log", "w")  # noqa: SIM115  (the process outlives this function)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", str(ckpt), "--device", "cpu",
-         "--host", "127.0.0.1", "--port", "0", "--metrics-port", "-1", "--ready-file", str(ready)],
-        stdout=log, stderr=subprocess.STDOUT,
-    )
-    deadline = time.monotonic() + 240
-    while not ready.exists():
-        assert proc.poll() is None, (tmp_path / "server.log").read_text()
-        assert time.monotonic() < deadline, "server did not become ready"
-        time.sleep(0.1)
-    return proc, f"127.0.0.1:{json.loads(ready.read_text())['port']}"
+    with (
+        spawned_server(ckpt, "--device", "cpu", metrics_port=-1, timeout_s=240) as server,
+        PolicyClient(server.target, timeout_s=60.0) as client,
+    ):
+        info = client.model_info()
+        assert info.device == "cpu" and info.compute_dtype == "float32" and info.preset == "paper"
+        assert {(b.role, b.path, b.digest) for b in info.bases} == {
+            (r, e["path"], e["digest"]) for r, e in model.cfg.bases.items()
+        }
+        with client.start_episode(INSTRUCTION, seed=3) as episode:
+            for t in range(5):
+                served = episode.act({"agentview": images[t, 0, 0]}, proprio[t, 0])
+                np.testing.assert_allclose(served.values, local[t], atol=1e-5)
+                assert served.tokens["language"] == len(policy.tokenizer.encode(INSTRUCTION))
+    assert server.process.returncode == 0  # SIGTERM: drained, exit 0
 
 
 def test_missing_or_different_base_folder_is_refused_naming_it_and_the_digest(bases, tmp_path):
@@ -278,14 +261,14 @@ def test_bf16_path_runs_through_the_same_code_on_cpu(bases, tmp_path):
 
 
 def test_gpu_check_script_refuses_without_cuda_and_runs_tiny_on_cpu(bases, tmp_path):
-    script = ROOT / "benchmarks" / "paper_scale.py"
+    script = [sys.executable, "-m", "slotvla_bench.paper_scale"]
     if not torch.cuda.is_available():
-        refused = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+        refused = subprocess.run(script, capture_output=True, text=True, timeout=300, cwd=ROOT)
         assert refused.returncode == 2 and "needs CUDA" in refused.stderr
     out = subprocess.run(
-        [sys.executable, str(script), "--tiny", "--device", "cpu", "--steps", "1", "--train-steps", "1",
+        [*script, "--tiny", "--device", "cpu", "--steps", "1", "--train-steps", "1",
          "--work", str(tmp_path), "--dino", bases["dino"], "--siglip", bases["siglip"], "--llm", bases["llm"]],
-        capture_output=True, text=True, timeout=600,
+        capture_output=True, text=True, timeout=600, cwd=ROOT,
     )
     assert out.returncode == 0, out.stderr[-4000:]
     report = json.loads(out.stdout)
