@@ -1,6 +1,6 @@
 """How closely a checkpoint's served actions follow the demonstrations, replayed frame by frame.
 
-    python benchmarks/action_agreement.py --checkpoint DIR --data data/libero_plus \
+    python -m slotvla_bench.action_agreement --checkpoint DIR --data data/libero_plus \
         [--suites libero_object] [--split train|val|all] [--episodes 20] [--json]
 
 Each LIBERO+ episode is stepped through `SlotVLAPolicy.step` exactly as the server steps it (one

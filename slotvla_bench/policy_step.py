@@ -1,7 +1,7 @@
 """In-process step latency (batch 1) and throughput (batch 32) of a SlotVLA policy on this machine.
 
-    python benchmarks/policy_step.py [--variant orc] [--checkpoint DIR] [--steps 30] [--json]
-                                     [--pauses-ms 0,2,20 [--rounds 2]]
+    python -m slotvla_bench.policy_step [--variant orc] [--checkpoint DIR] [--steps 30] [--json]
+                                        [--pauses-ms 0,2,20 [--rounds 2]]
 
 Runs real policy steps (encoder, slot attention with carried slots, filter, relations, greedy decoding
 of 7 action tokens) on random upright frames; reports medians over --steps timed steps after warm-up.

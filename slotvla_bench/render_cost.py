@@ -1,6 +1,6 @@
 """What one LIBERO camera frame costs to render on this machine, and why.
 
-    python benchmarks/render_cost.py [--suite libero_object] [--task 1] [--size 128] [--frames 30]
+    python -m slotvla_bench.render_cost [--suite libero_object] [--task 1] [--size 128] [--frames 30]
 
 Data production (`slotvla annotate`), evaluation and the main job all render 128 px agentview frames
 with MuJoCo through Mesa's llvmpipe, a CPU rasteriser whose vertex stage runs on one thread. Prints

@@ -1,10 +1,8 @@
-"""benchmarks/action_agreement.py on a LIBERO+ file whose demo actions are a checkpoint's own answers."""
+"""slotvla_bench.action_agreement on a LIBERO+ file whose demo actions are a checkpoint's own answers."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -15,16 +13,9 @@ from slotvla.data.annotate import write_episode
 from slotvla.model.config import DecoderConfig, EncoderConfig, preset_config
 from slotvla.model.slotvla import SlotVLA
 from slotvla.policy import SlotVLAPolicy
+from slotvla_bench import action_agreement
 
-ROOT = Path(__file__).resolve().parents[1]
 SIZE, T = 32, 6
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("action_agreement", ROOT / "benchmarks" / "action_agreement.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_agreement_is_total_on_the_policys_own_actions_and_drops_only_where_they_differ(tmp_path):
@@ -34,7 +25,7 @@ def test_agreement_is_total_on_the_policys_own_actions_and_drops_only_where_they
                         decoder=DecoderConfig(d_model=32, n_layers=1, n_heads=2, d_ff=64))  # fmt: skip
     ckpt = tmp_path / "ckpt"
     save_checkpoint(SlotVLA(cfg), ckpt)
-    bench = _bench()
+    bench = action_agreement
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (T, SIZE, SIZE, 3), dtype=np.uint8)
     proprio = rng.normal(size=(T, 8)).astype(np.float32)

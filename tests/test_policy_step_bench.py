@@ -1,4 +1,4 @@
-"""benchmarks/policy_step.py runs real steps of a fresh tiny model and prints the keys it documents."""
+"""slotvla_bench.policy_step runs real steps of a fresh tiny model and prints the keys it documents."""
 
 from __future__ import annotations
 
@@ -7,11 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "policy_step.py"
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = [sys.executable, "-m", "slotvla_bench.policy_step"]
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run([*SCRIPT, *args], capture_output=True, text=True, timeout=600, cwd=ROOT)
 
 
 def test_pauses_are_timed_one_entry_each():

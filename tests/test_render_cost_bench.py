@@ -1,4 +1,4 @@
-"""benchmarks/render_cost.py renders a real LIBERO scene and reports where a frame's cost goes."""
+"""slotvla_bench.render_cost renders a real LIBERO scene and reports where a frame's cost goes."""
 
 from __future__ import annotations
 
@@ -9,11 +9,12 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "render_cost.py"
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = [sys.executable, "-m", "slotvla_bench.render_cost"]
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run([*SCRIPT, *args], capture_output=True, text=True, timeout=600, cwd=ROOT)
 
 
 @pytest.mark.sim
