@@ -1,5 +1,5 @@
-"""The two throughput benchmarks of the evaluator (README, eval): rendering only what the policy needs,
-and a served policy against the simulator-only limit. Rates are steady-state env steps per second.
+"""The two throughput benchmarks of the evaluator behind `slotvla eval-bench`: rendering only what the
+policy needs, and a served policy against the simulator-only limit. Rates are steady-state env steps per second.
 """
 
 from __future__ import annotations
@@ -106,7 +106,6 @@ def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps
     The two runs alternate `repeats` times and the best of each is kept, as in `camera_bench`.
     """
     from slotvla_client import PolicyClient
-
     from slotvla_eval.config import EvalConfig, PolicyConfig, WorkerConfig
     from slotvla_eval.results import read_jsonl
     from slotvla_eval.runner import run_eval

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from slotvla_eval.bench import steady_rate
+
+from slotvla_bench.eval_throughput import steady_rate
 
 
 def _ep(worker, start, end, steps):
@@ -30,14 +31,14 @@ def test_steady_rate_refuses_a_run_too_short_to_measure():
 
 def test_the_server_it_starts_listens_on_loopback_only(tmp_path):
     import psutil
-    from slotvla_eval.bench_command import _server
 
     from slotvla.cli import main
+    from slotvla_bench.commands.eval_bench import _server
 
     ckpt = tmp_path / "orc_tiny"
     assert main(["init", "--variant", "orc", "--preset", "tiny", "--out", str(ckpt)]) == 0
-    with _server(str(ckpt)) as target:
-        port = int(target.rsplit(":", 1)[1])
+    with _server(str(ckpt)) as server:
+        target, port = server.target, server.port
         listening = [c.laddr for c in psutil.net_connections("tcp") if c.status == "LISTEN" and c.laddr.port == port]
     # gRPC may listen on an IPv6 socket, where IPv4 loopback reads ::ffff:127.0.0.1
     assert target.startswith("127.0.0.1:") and [a.ip.removeprefix("::ffff:") for a in listening] == ["127.0.0.1"]

@@ -1,4 +1,4 @@
-"""`slotvla eval-bench`: the evaluator's two speed checks, printed as one JSON object (README, eval)."""
+"""`slotvla eval-bench`: the evaluator's two speed checks (`slotvla_bench.eval_throughput`), as one JSON object."""
 
 from __future__ import annotations
 
@@ -6,9 +6,7 @@ import argparse
 import contextlib
 import json
 import os
-import subprocess
 import sys
-import time
 
 HELP = "benchmark the evaluator: policy-only cameras vs LIBERO's two, served policy vs zero action"
 
@@ -32,36 +30,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the JSON object into FILE instead of stdout")
 
 
-@contextlib.contextmanager
 def _server(checkpoint: str):
-    """`slotvla serve` in a child process on a free port, yielding its HOST:PORT once it is serving."""
-    import tempfile
+    """`slotvla serve` in a child process on a free port until SERVING (a context manager yielding
+    `slotvla_server.spawn.Spawned`)."""
+    from slotvla_server.spawn import spawned_server
 
-    with tempfile.TemporaryDirectory(prefix="slotvla-bench-") as d:
-        ready = os.path.join(d, "ready.json")
-        # On loopback: the benchmark's clients are on this machine, and nothing else should reach it.
-        # One torch thread: the server shares the machine with the simulator workers, and torch's
-        # default (a thread per core) makes the two fight over the cores (README, served vs zero).
-        cmd = [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", checkpoint, "--host", "127.0.0.1",
-               "--port", "0", "--metrics-port", "-1", "--torch-threads", "1", "--ready-file", ready]
-        proc = subprocess.Popen(cmd, stdout=sys.stderr, stderr=sys.stderr)
-        try:
-            give_up = time.monotonic() + 180
-            while not os.path.exists(ready):
-                if proc.poll() is not None:
-                    raise RuntimeError(f"`{' '.join(cmd)}` exited with code {proc.returncode}")
-                if time.monotonic() > give_up:
-                    raise RuntimeError("the server did not start serving within 180 s")
-                time.sleep(0.5)
-            with open(ready) as f:
-                port = json.load(f)["port"]
-            yield f"127.0.0.1:{port}"
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=40)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+    # On loopback: the benchmark's clients are on this machine, and nothing else should reach it.
+    # One torch thread: the server shares the machine with the simulator workers, and torch's
+    # default (a thread per core) makes the two fight over the cores (docs, served vs zero).
+    return spawned_server(checkpoint, "--torch-threads", "1", metrics_port=-1, stop_timeout_s=40)
 
 
 def _report(result: dict) -> str:
@@ -106,11 +83,12 @@ def run(args: argparse.Namespace) -> int:
 def _measure(args: argparse.Namespace, result: dict) -> None:
     from slotvla_client import PolicyClient
 
-    from slotvla_eval.bench import camera_bench, throughput_bench
+    from slotvla_bench.eval_throughput import camera_bench, throughput_bench
 
     with contextlib.redirect_stdout(sys.stderr), (
-        _server(args.checkpoint) if args.checkpoint else contextlib.nullcontext(args.target)
-    ) as target:
+        _server(args.checkpoint) if args.checkpoint else contextlib.nullcontext(None)
+    ) as server:
+        target = server.target if server is not None else args.target
         client = PolicyClient(target, timeout_s=10.0)
         info = client.model_info()
         client.close()
