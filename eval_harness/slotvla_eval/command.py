@@ -18,6 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="served (needs --target; the default), scripted (the privileged-state expert) or "
                           "zero (the dummy action: the simulator-only limit)")
     who.add_argument("--token", default=None, help="bearer token for the server")
+    who.add_argument("--label", default="",
+                     help="how the summary names the served policy (default: its variant and HOST:PORT)")
     who.add_argument("--deadline-s", type=float, default=10.0, help="deadline of each Act call (s)")
     who.add_argument("--server-wait-s", type=float, default=30.0,
                      help="how long an unavailable server is retried before the episode errs (s)")
@@ -53,7 +55,8 @@ def build_config(args: argparse.Namespace):
     kind = args.policy or "served"
     cameras = tuple(c.strip() for c in args.cameras.split(",") if c.strip()) if kind == "zero" else ()
     policy = PolicyConfig(kind=kind, target=args.target, token=args.token, deadline_s=args.deadline_s,
-                          server_wait_s=args.server_wait_s, cameras=cameras, image_size=args.image_size)
+                          server_wait_s=args.server_wait_s, cameras=cameras, image_size=args.image_size,
+                          label=args.label)
     worker = WorkerConfig(policy=policy, inflight=args.inflight, video_dir="videos" if args.video else None,
                           max_policy_steps=args.max_steps)
     return EvalConfig(suite=args.suite, tasks=args.tasks, trials=args.trials, workers=args.workers,

@@ -25,6 +25,7 @@ class PolicyConfig:
     server_wait_s: float = 30.0  # how long an UNAVAILABLE server is retried before the episode fails
     cameras: tuple[str, ...] = ()
     image_size: int = 128
+    label: str = ""  # how the summary names a served policy; "": its variant and target
 
     def __post_init__(self) -> None:
         if self.kind not in POLICY_KINDS:

@@ -187,7 +187,7 @@ class ServedDriver(PolicyDriver):
         info = self._model_info(cfg.server_wait_s)
         self.cameras = tuple(info.cameras)
         self.image_size = int(info.image_size)
-        self.label = f"{info.variant} ({cfg.target})"
+        self.label = cfg.label or f"{info.variant} ({cfg.target})"
         self.info = info
 
     def _model_info(self, wait_s: float):
