@@ -73,3 +73,11 @@ def test_healthcheck_reads_the_ready_file_the_server_writes():
 def test_the_run_example_mounts_a_committed_checkpoint():
     mounts = re.findall(r'\$PWD/(\S+?):/models/checkpoint', (ROOT / "Dockerfile").read_text())
     assert mounts and all((ROOT / m / "config.json").exists() for m in mounts), mounts
+
+
+def test_the_benchmarks_stay_out_of_the_image():
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    copied = [src for word, rest in instructions() if word == "COPY" for src in rest.split()[:-1]]
+    assert "slotvla_bench" in ignored and not any(src.startswith("slotvla_bench") for src in copied)
+    # nothing of them in the server package either
+    assert not [p for pat in ("*bench*.py", "grpc_floor.py", "cpu_affinity.py") for p in (ROOT / "server").rglob(pat)]
