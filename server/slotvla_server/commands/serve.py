@@ -78,7 +78,7 @@ def limit_malloc_arenas(arenas: int) -> bool:
     gRPC reads each request on one of its threads into one buffer; with glibc's default of up to 8
     arenas per core, each thread's arena keeps the freed buffers of large requests (refused ones
     included) for reuse, so RSS grows by about 18 MB over the first few hundred 1.3 MB requests and
-    never returns it. Two arenas keep that under 5 MB (benchmarks/fuzz.py, rss_mb)."""
+    never returns it. Two arenas keep that under 5 MB (slotvla_bench/fuzz.py, rss_mb)."""
     if arenas <= 0:
         return False
     import ctypes
