@@ -3,10 +3,7 @@ UNAVAILABLE (with the drain's own message, so the server was still up), and the 
 
 from __future__ import annotations
 
-import json
 import signal
-import subprocess
-import sys
 import threading
 import time
 from collections import Counter
@@ -17,6 +14,7 @@ import pytest
 from slotvla_client import PolicyClient, PolicyError
 from slotvla_client._proto import policy_pb2 as pb
 from slotvla_client.images import encode_observation
+from slotvla_server.spawn import spawned_server
 
 
 @pytest.fixture(scope="module")
@@ -28,91 +26,75 @@ def checkpoint(tmp_path_factory):
     return out
 
 
-def start_server(checkpoint, tmp_path, *flags):
-    ready = tmp_path / "ready.json"
-    log = open(tmp_path / "server.log", "w")  # noqa: SIM115  (the process outlives this function)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "slotvla.cli", "serve", "--checkpoint", str(checkpoint), "--host", "127.0.0.1",
-         "--port", "0", "--metrics-port", "-1", "--ready-file", str(ready), *flags],
-        stdout=log, stderr=subprocess.STDOUT,
-    )  # fmt: skip
-    deadline = time.monotonic() + 180
-    while not ready.exists():
-        assert proc.poll() is None, (tmp_path / "server.log").read_text()
-        assert time.monotonic() < deadline, "server did not become ready"
-        time.sleep(0.1)
-    return proc, json.loads(ready.read_text())
-
-
 def test_sigterm_finishes_in_flight_calls_and_refuses_new_ones(checkpoint, tmp_path):
-    proc, ready = start_server(checkpoint, tmp_path, "--max-delay-ms", "4000", "--grace-s", "30")
-    target = f"127.0.0.1:{ready['port']}"
-    try:
-        with PolicyClient(target, timeout_s=60) as client:
-            info = client.model_info()
-            s = info.image_size
-            obs = ({c: np.zeros((s, s, 3), np.uint8) for c in info.cameras}, np.zeros(info.proprio_dim, np.float32))
-            a = client.start_episode("open the drawer", seed=0)
-            b = client.start_episode("close the drawer", seed=1)
-            a.act(*obs)  # A was just answered, so B's next step waits for A in the batcher (up to 4 s)
-            in_flight = client._stub.Act.future(
-                pb.ActRequest(episode_id=b.episode_id, step=0, observation=encode_observation(*obs)), timeout=60
-            )
-            time.sleep(0.5)
-            proc.send_signal(signal.SIGTERM)
-            time.sleep(0.5)
-            with PolicyClient(target, timeout_s=10, retries=0) as late:
-                with pytest.raises(PolicyError) as err:
-                    late.start_episode("pick up the ketchup")
-                assert err.value.code == grpc.StatusCode.UNAVAILABLE
-                assert "shutting down" in err.value.details
-            answer = in_flight.result(timeout=60)
-            assert answer.step == 0 and len(answer.action.values) == info.action_dim
+    flags = ("--max-delay-ms", "4000", "--grace-s", "30")
+    with (
+        spawned_server(checkpoint, *flags, metrics_port=-1) as server,
+        PolicyClient(server.target, timeout_s=60) as client,
+    ):
+        proc, target = server.process, server.target
+        info = client.model_info()
+        s = info.image_size
+        obs = ({c: np.zeros((s, s, 3), np.uint8) for c in info.cameras}, np.zeros(info.proprio_dim, np.float32))
+        a = client.start_episode("open the drawer", seed=0)
+        b = client.start_episode("close the drawer", seed=1)
+        a.act(*obs)  # A was just answered, so B's next step waits for A in the batcher (up to 4 s)
+        in_flight = client._stub.Act.future(
+            pb.ActRequest(episode_id=b.episode_id, step=0, observation=encode_observation(*obs)), timeout=60
+        )
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        time.sleep(0.5)
+        with PolicyClient(target, timeout_s=10, retries=0) as late:
+            with pytest.raises(PolicyError) as err:
+                late.start_episode("pick up the ketchup")
+            assert err.value.code == grpc.StatusCode.UNAVAILABLE
+            assert "shutting down" in err.value.details
+        answer = in_flight.result(timeout=60)
+        assert answer.step == 0 and len(answer.action.values) == info.action_dim
         assert proc.wait(timeout=60) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
 
 
 def test_sigterm_with_eight_clients_stepping_gives_unavailable_only_and_exits_in_grace(checkpoint, tmp_path):
     """4 unary and 4 streamed clients step without pause through a SIGTERM: every call answers or is
     UNAVAILABLE (never CANCELLED), the log holds no traceback, and the process exits within --grace-s."""
     grace_s = 10.0
-    proc, ready = start_server(checkpoint, tmp_path, "--grace-s", str(grace_s), "--max-delay-ms", "2")
-    target = f"127.0.0.1:{ready['port']}"
-    codes: list[str] = []
-    lock = threading.Lock()
-    stepping = threading.Barrier(9)
+    flags = ("--grace-s", str(grace_s), "--max-delay-ms", "2")
+    log_path = tmp_path / "server.log"
+    with spawned_server(checkpoint, *flags, metrics_port=-1, log_path=log_path) as server:
+        proc, target = server.process, server.target
+        codes: list[str] = []
+        lock = threading.Lock()
+        stepping = threading.Barrier(9)
 
-    def client(streamed: bool, seed: int) -> None:
-        # As a retrying client does: after UNAVAILABLE try again at once, until the server is gone, so
-        # that calls keep arriving through every phase of the drain.
-        with PolicyClient(target, timeout_s=30, retries=0) as c:
-            info = c.model_info()
-            s = info.image_size
-            obs = ({cam: np.zeros((s, s, 3), np.uint8) for cam in info.cameras}, np.zeros(info.proprio_dim, np.float32))
-            first = True
-            while proc.poll() is None:
-                try:
-                    ep = (c.stream_episode if streamed else c.start_episode)("open the drawer", seed=seed)
-                    for _ in range(20):
-                        ep.act(*obs)
+        def client(streamed: bool, seed: int) -> None:
+            # As a retrying client does: after UNAVAILABLE try again at once, until the server is gone, so
+            # that calls keep arriving through every phase of the drain.
+            with PolicyClient(target, timeout_s=30, retries=0) as c:
+                info = c.model_info()
+                s = info.image_size
+                images = {cam: np.zeros((s, s, 3), np.uint8) for cam in info.cameras}
+                obs = (images, np.zeros(info.proprio_dim, np.float32))
+                first = True
+                while proc.poll() is None:
+                    try:
+                        ep = (c.stream_episode if streamed else c.start_episode)("open the drawer", seed=seed)
+                        for _ in range(20):
+                            ep.act(*obs)
+                            with lock:
+                                codes.append("OK")
+                            if first:
+                                first = False
+                                stepping.wait(60)
+                        ep.end()
+                    except PolicyError as e:
                         with lock:
-                            codes.append("OK")
-                        if first:
-                            first = False
-                            stepping.wait(60)
-                    ep.end()
-                except PolicyError as e:
-                    with lock:
-                        codes.append(e.code.name)
-                    if e.code != grpc.StatusCode.UNAVAILABLE:
-                        return
-                    time.sleep(0.01)
+                            codes.append(e.code.name)
+                        if e.code != grpc.StatusCode.UNAVAILABLE:
+                            return
+                        time.sleep(0.01)
 
-    threads = [threading.Thread(target=client, args=(i % 2 == 1, i)) for i in range(8)]
-    try:
+        threads = [threading.Thread(target=client, args=(i % 2 == 1, i)) for i in range(8)]
         for t in threads:
             t.start()
         stepping.wait(120)  # all 8 have answered steps
@@ -123,11 +105,7 @@ def test_sigterm_with_eight_clients_stepping_gives_unavailable_only_and_exits_in
             t.join(60)
         assert proc.wait(timeout=grace_s + 10) == 0
         took = time.monotonic() - signalled
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    log = (tmp_path / "server.log").read_text()
+    log = log_path.read_text()
     seen = Counter(codes)
     assert set(seen) == {"OK", "UNAVAILABLE"}, seen
     assert seen["UNAVAILABLE"] >= 8 and seen["OK"] > 8
