@@ -78,7 +78,7 @@ def project_env() -> dict[str, str]:
 
 def run_main(args: argparse.Namespace) -> None:
     """The main job on the embedded defaults (see README)."""
-    sh(PY, "-m", "slotvla.main_job", *args.rest, env=project_env())
+    sh(PY, "-m", "slotvla_eval.main_job", *args.rest, env=project_env())
 
 
 def run_tests(args: argparse.Namespace) -> None:

@@ -68,7 +68,7 @@ train() {
 evaluate() {
   for suite in $SUITES; do
     for variant in orc oc dense; do
-      python3 -m slotvla.main_job --checkpoint "$RUNS/$suite/$variant" --suite "$suite" --trials "$TRIALS" \
+      python3 -m slotvla_eval.main_job --checkpoint "$RUNS/$suite/$variant" --suite "$suite" --trials "$TRIALS" \
         --workers "$WORKERS" --out "$RUNS/$suite/eval-$variant"
     done
   done

@@ -1,4 +1,4 @@
-"""The evaluator never imports torch: it runs on simulator-only machines and in Ray workers."""
+"""The evaluator and its benchmark never import torch: they run on simulator-only machines and in Ray workers."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ MODULES = [
     "slotvla_eval", "slotvla_eval.config", "slotvla_eval.jobs", "slotvla_eval.policies",
     "slotvla_eval.episode", "slotvla_eval.video", "slotvla_eval.worker", "slotvla_eval.backends",
     "slotvla_eval.scheduler", "slotvla_eval.results", "slotvla_eval.summary", "slotvla_eval.plots",
-    "slotvla_eval.progress", "slotvla_eval.runner", "slotvla_eval.command", "slotvla_eval.bench",
-    "slotvla_eval.bench_command",
+    "slotvla_eval.progress", "slotvla_eval.runner", "slotvla_eval.command", "slotvla_eval.main_job",
+    "slotvla_bench.eval_throughput", "slotvla_bench.commands.eval_bench",
 ]
 
 
@@ -31,7 +31,8 @@ def test_no_torch_in_evaluator():
 
 def test_command_module_imports_only_stdlib_at_top_level():
     code = (
-        "import sys\nbefore = set(sys.modules)\nimport slotvla_eval.command, slotvla_eval.bench_command\n"
+        "import sys\nbefore = set(sys.modules)\n"
+        "import slotvla_eval.command, slotvla_eval.main_job, slotvla_bench.commands.eval_bench\n"
         "new = {m.split('.')[0] for m in set(sys.modules) - before}\n"
         "heavy = sorted(new & {'numpy', 'grpc', 'libero', 'robosuite', 'mujoco', 'ray', 'torch'})\n"
         "print(heavy)\nsys.exit(1 if heavy else 0)\n"

@@ -1,97 +1,101 @@
-"""The README's main job: serve the default checkpoint and evaluate it on LIBERO with local workers.
+"""The main job: serve a checkpoint and evaluate it on LIBERO with local workers (`python3 dev.py run`).
 
-    python3 dev.py run [--suite libero_object] [--tasks all] [--trials 2] [--workers 2] [--out DIR]
+    python -m slotvla_eval.main_job [--checkpoint DIR] [--suite libero_object] [--tasks all] [--trials 2]
+                                    [--workers 2] [--out results/main] [--video]
 
-1. the checkpoint: `checkpoints/slotvla-orc-tiny/` (the project's trained default) when present, else
-   a fresh `slotvla init` one (said so on the console);
-2. `slotvla serve` on free local ports, waited for until its health service says SERVING;
-3. `slotvla eval --target` with local worker processes, which writes results under --out;
+1. the checkpoint: `--checkpoint DIR`, else `checkpoints/slotvla-orc-tiny` under the current directory
+   (the project's trained default, found so when run from the repository root as `dev.py run` does);
+2. `slotvla serve` on free local ports (`slotvla_server.spawn.spawned_server`), waited for until its
+   health service says SERVING; its log goes to OUT/server.log;
+3. `slotvla eval --target` with local worker processes, which writes results under --out, its tables
+   labelled with the checkpoint's folder name and digest;
 4. the server is stopped with SIGTERM (graceful drain) whatever happened.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import signal
 import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_CHECKPOINT = ROOT / "checkpoints" / "slotvla-orc-tiny"
-FRESH_CHECKPOINT = ROOT / ".cache" / "checkpoints" / "slotvla-orc-tiny-untrained"
+DEFAULT_CHECKPOINT = Path("checkpoints") / "slotvla-orc-tiny"
+WEIGHTS_FILE = "model.safetensors"  # slotvla.checkpoint.WEIGHTS_FILE (not imported: it brings torch)
+
+
+class CheckpointNotFound(ValueError):
+    """No checkpoint where one was asked for (or expected by default)."""
 
 
 def slotvla(*args: str) -> list[str]:
     return [sys.executable, "-m", "slotvla.cli", *args]
 
 
-def resolve_checkpoint(explicit: str | None) -> Path:
-    """The checkpoint to serve: the one asked for, the trained default, or a fresh untrained one."""
+def resolve_checkpoint(explicit: str | None, cwd: Path | None = None) -> Path:
+    """The checkpoint folder to serve: `explicit`, else the default under `cwd` (the current directory)."""
+    path = Path(explicit) if explicit else (cwd or Path.cwd()) / DEFAULT_CHECKPOINT
+    if (path / WEIGHTS_FILE).is_file():
+        return path
     if explicit:
-        return Path(explicit)
-    if (DEFAULT_CHECKPOINT / "model.safetensors").is_file():
-        return DEFAULT_CHECKPOINT
-    if not (FRESH_CHECKPOINT / "model.safetensors").is_file():
-        print(f"no trained default checkpoint at {DEFAULT_CHECKPOINT}; serving an untrained one", file=sys.stderr)
-        init = slotvla("init", "--variant", "orc", "--preset", "tiny", "--out", str(FRESH_CHECKPOINT))
-        subprocess.run(init, check=True)
-    return FRESH_CHECKPOINT
+        raise CheckpointNotFound(
+            f"--checkpoint {path}: no {WEIGHTS_FILE} there; expected a folder written by `slotvla init` or "
+            "`slotvla train`"
+        )
+    raise CheckpointNotFound(
+        f"no checkpoint at {path} (the default, {DEFAULT_CHECKPOINT}, under the current directory): run from "
+        "the repository root, or give --checkpoint DIR (`slotvla init --variant orc --preset tiny --out DIR` "
+        "makes an untrained one)"
+    )
 
 
-def start_server(checkpoint: Path, ready_file: Path, timeout_s: float = 180.0) -> tuple[subprocess.Popen, dict]:
-    """`slotvla serve` on free ports; returns once it has written its ready file (health SERVING)."""
-    server = subprocess.Popen(
-        # One torch thread: the server shares this machine's cores with the simulator workers, and two
-        # processes each spinning several OpenMP threads on the same cores slow each other down.
-        slotvla("serve", "--checkpoint", str(checkpoint), "--host", "127.0.0.1", "--port", "0",
-                "--metrics-port", "0", "--torch-threads", "1", "--ready-file", str(ready_file))
-    )  # fmt: skip
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if server.poll() is not None:
-            raise SystemExit(f"slotvla serve exited with code {server.returncode} before it was ready")
-        if ready_file.is_file() and ready_file.stat().st_size:
-            return server, json.loads(ready_file.read_text())
-        time.sleep(0.2)
-    server.terminate()
-    raise SystemExit(f"slotvla serve was not ready after {timeout_s:.0f} s")
+def checkpoint_label(checkpoint: Path, digest: str) -> str:
+    """How the results name the checkpoint: its folder and the start of its content digest."""
+    algo, _, hexdigest = digest.partition(":")
+    short = f"{algo}:{hexdigest[:12]}" if hexdigest else digest[:12]
+    return f"{checkpoint.resolve().name} ({short})"
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description="serve the default checkpoint and evaluate it on LIBERO")
-    p.add_argument("--checkpoint", help="serve this checkpoint instead of the default")
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", help=f"serve this checkpoint folder (default: ./{DEFAULT_CHECKPOINT})")
     p.add_argument("--suite", default="libero_object")
     p.add_argument("--tasks", default="all")
     p.add_argument("--trials", type=int, default=2, help="trials per task (the paper uses 20)")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", default=str(ROOT / "results" / "main"))
+    p.add_argument("--out", default=str(Path("results") / "main"))
     p.add_argument("--video", action="store_true")
     args = p.parse_args(argv)
+    try:
+        checkpoint = resolve_checkpoint(args.checkpoint)
+    except CheckpointNotFound as exc:
+        print(f"main job: {exc}", file=sys.stderr)
+        return 2
 
-    checkpoint = resolve_checkpoint(args.checkpoint)
-    with tempfile.TemporaryDirectory() as tmp:
-        server, ready = start_server(checkpoint, Path(tmp) / "ready.json")
-        print(f"serving {checkpoint} on 127.0.0.1:{ready['port']} (metrics :{ready['metrics_port']})", flush=True)
-        try:
+    from slotvla_client import PolicyClient
+    from slotvla_server.spawn import ServerStartError, spawned_server
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        # One torch thread: the server shares this machine's cores with the simulator workers, and two
+        # processes each spinning several OpenMP threads on the same cores slow each other down.
+        with spawned_server(checkpoint, "--torch-threads", "1", log_path=out / "server.log") as server:
+            with PolicyClient(server.target, timeout_s=30.0) as client:
+                label = checkpoint_label(checkpoint, client.model_info().checkpoint_digest)
+            print(f"serving {label} from {checkpoint} on {server.target} (metrics :{server.metrics_port}, "
+                  f"log {server.log_path})", flush=True)  # fmt: skip
             cmd = slotvla(
-                "eval", "--target", f"127.0.0.1:{ready['port']}", "--suite", args.suite, "--tasks", args.tasks,
+                "eval", "--target", server.target, "--label", label, "--suite", args.suite, "--tasks", args.tasks,
                 "--trials", str(args.trials), "--workers", str(args.workers), "--out", args.out,
             )  # fmt: skip
             if args.video:
                 cmd.append("--video")
             code = subprocess.run(cmd).returncode
-        finally:
-            server.send_signal(signal.SIGTERM)
-            try:
-                server.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                server.kill()
-    summary = Path(args.out) / "summary.md"
+    except ServerStartError as exc:
+        print(f"main job: {exc}", file=sys.stderr)
+        return 1
+    summary = out / "summary.md"
     if code == 0 and summary.is_file():
         print(summary.read_text())
     return code
