@@ -57,7 +57,9 @@ def _log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
 
 def _preexec(cpus: tuple[int, ...] | None):
     """In the child between fork and exec (Linux): SIGTERM when the parent dies, so a killed run leaves
-    no server behind; and, with `cpus`, its one thread (so the program it runs) pinned to those cores."""
+    no server behind (Linux sends it when the thread that started the child ends: enter the context
+    manager on a thread that outlives its block); and, with `cpus`, its one thread (so the program it
+    runs) pinned to those cores."""
     if not sys.platform.startswith("linux"):
         return None
     import ctypes
