@@ -3,7 +3,7 @@
 On a small VM, waking a thread on the other vCPU goes through the hypervisor, which a context switch
 on one core does not. A robot controller beside its policy server can share a core, because it waits
 while the server steps; many clients against one server want the server on a core of its own. The
-README's serving benchmark has both cases measured (docs/benchmarks/pinned/).
+serving benchmark has both cases measured (docs/benchmarks.md).
 
 Linux only (`sched_setaffinity`). A deployed server is pinned from outside, with `taskset -c 0
 slotvla serve ...` or `docker run --cpuset-cpus 0`; a child started by `slotvla_server.spawn` with
