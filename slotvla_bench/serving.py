@@ -338,6 +338,8 @@ def _measure(
     result = _grpc_summary(cfg, info, best, pid, load_before)
     if policy is not None:
         result.update(_inprocess_summary(repeats, best, result["latency_ms"]["p50"]))
+        plan = policy.plan
+        result["inprocess_thread_plan"] = {"lone": plan.lone, "batch": plan.batch, "measured_ms": plan.measured_ms}
     if policy is not None and cfg.episodes == 1:
         result.update(_paired_summary(cfg, log, client, policy, obs, floor_target))
     if cfg.idle_episodes:
@@ -351,18 +353,45 @@ def _measure(
     return result
 
 
-def _inprocess_policy(cfg: BenchConfig, info, log):
-    """The checkpoint loaded in this process, with the bench's torch threads."""
-    import torch
+class PlannedPolicy:
+    """A policy whose every step runs with the torch thread count its `ThreadPlan` gives that batch
+    size, as `slotvla serve` steps it: the in-process side is then the same model run the same way."""
+
+    def __init__(self, policy, plan) -> None:
+        self.policy, self.plan, self.spec = policy, plan, policy.spec
+
+    def new_episode(self, *args):
+        return self.policy.new_episode(*args)
+
+    def step(self, states, images, proprio, **kwargs):
+        self.plan.apply(len(states))
+        return self.policy.step(states, images, proprio, **kwargs)
+
+
+def _inprocess_policy(cfg: BenchConfig, info, log) -> PlannedPolicy:
+    """The checkpoint loaded in this process, with `--torch-threads` or, as the server does without
+    it, a thread plan timed on warm steps at batch 1 and the server's max_batch."""
+    from slotvla_server.torch_threads import ThreadPlan, measure_thread_plan, usable_cores
 
     from slotvla.policy import SlotVLAPolicy
 
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
     policy = SlotVLAPolicy.from_checkpoint(cfg.checkpoint)
     if policy.spec.checkpoint_digest != info.checkpoint_digest:
         log(f"warning: the server serves {info.checkpoint_digest}, not {policy.spec.checkpoint_digest}")
-    return policy
+    if cfg.torch_threads:
+        plan = ThreadPlan.fixed(cfg.torch_threads)
+    else:
+        spec, state = policy.spec, policy.new_episode(INSTRUCTION, 0)
+
+        def step(rows: int) -> None:
+            images = np.zeros((rows, len(spec.cameras), spec.image_size, spec.image_size, 3), np.uint8)
+            policy.step([state] * rows, images, np.zeros((rows, spec.proprio_dim), np.float32))
+
+        for rows in sorted({1, int(info.max_batch)}):
+            step(rows)  # warm, as the server is before it times
+        plan = measure_thread_plan(step, usable_cores(), int(info.max_batch))
+    log(f"in-process torch threads: {plan.describe()}")
+    return PlannedPolicy(policy, plan)
 
 
 def _repeats(cfg: BenchConfig, log, client: PolicyClient, obs, policy, target: str) -> list[Repeat]:
@@ -414,7 +443,7 @@ def _grpc_summary(cfg: BenchConfig, info, best: Repeat, pid: int | None, load_be
         "checkpoint_digest": info.checkpoint_digest,
         "server_max_batch": int(info.max_batch),
         "server_device": info.device,
-        "torch_threads": cfg.torch_threads,
+        "torch_threads": cfg.torch_threads,  # None: each side's timed thread plan (slotvla_server.torch_threads)
         "cpu_busy_percent_before": load_before,
         "cpu_busy_percent_during_grpc": round(best.cpu_busy_percent, 1),
         "cpu_count": os.cpu_count(),
