@@ -36,9 +36,9 @@ def _server(checkpoint: str):
     from slotvla_server.spawn import spawned_server
 
     # On loopback: the benchmark's clients are on this machine, and nothing else should reach it.
-    # One torch thread: the server shares the machine with the simulator workers, and torch's
-    # default (a thread per core) makes the two fight over the cores (docs, served vs zero).
-    return spawned_server(checkpoint, "--torch-threads", "1", metrics_port=-1, stop_timeout_s=40)
+    # On its defaults, as a user starts it: its timed thread plan (slotvla_server.torch_threads) keeps
+    # a team of threads only where one is clearly faster, so it does not fight the simulator workers.
+    return spawned_server(checkpoint, metrics_port=-1, stop_timeout_s=40)
 
 
 def _report(result: dict) -> str:
