@@ -14,6 +14,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from slotvla.model.config import ModelConfig, preset_config
 from slotvla.model.slotvla import SlotVLA
+from slotvla.model.step import run_step
 
 
 # no_grad, not inference_mode: the FLOP counter's module tracker hooks autograd on module inputs.
@@ -22,8 +23,6 @@ def measure_step_flops(model: SlotVLA, device: torch.device | str = "cpu", langu
     """FLOPs of one step at batch 1, steady state (carried slots), with `language_tokens` instruction
     tokens (default: the config's accounting_language_tokens): encoder, slots, filter, relations and
     greedy decoding of all action tokens with a key/value cache."""
-    from slotvla.policy import run_step
-
     cfg = model.cfg
     m = language_tokens or cfg.accounting_language_tokens
     dev = torch.device(device)

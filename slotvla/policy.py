@@ -14,9 +14,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from slotvla.accounting import measure_step_flops
 from slotvla.actions import ActionCodec
+from slotvla.libero.proprio import PROPRIO_DIM, PROPRIO_MEANING, PROPRIO_RANGE
+from slotvla.libero.protocol import ACTION_MEANING
 from slotvla.model.config import ModelConfig
 from slotvla.model.slotvla import Perception, SlotVLA
+from slotvla.model.step import run_step
 
 
 @dataclass(frozen=True)
@@ -81,30 +85,6 @@ class StepResult:
     language_tokens: list[int]
 
 
-@dataclass
-class StepOutput:
-    """Tensor-level result of one batched step (used by the policy and by FLOP accounting)."""
-
-    bins: torch.Tensor  # (B, 7) int64
-    perception: Perception
-
-
-def run_step(
-    model: SlotVLA,
-    images: torch.Tensor,
-    start_slots: torch.Tensor | None,
-    language: torch.Tensor,
-    language_valid: torch.Tensor,
-    proprio: torch.Tensor,
-) -> StepOutput:
-    """One policy step on tensors: images (B, n_cam, 3, H, W) in [0, 1], start slots (B, K, d) or None
-    for dense, language (B, M, d) with valid (B, M), proprio (B, P) -> greedy action bins."""
-    perception = model.perceive(images, start_slots, language, language_valid)
-    prefix, valid = model.decoder_prefix(perception, language, language_valid, proprio)
-    bins, _ = model.generate(prefix, valid)
-    return StepOutput(bins=bins, perception=perception)
-
-
 def _flush_denormal_early(device: str | torch.device, flush: bool) -> None:
     """Set flush-to-zero on this thread before its first parallel region: torch's OpenMP workers copy
     the flag from it when they start, and never see a later `set_flush_denormal` (see `step`)."""
@@ -133,10 +113,6 @@ class SlotVLAPolicy:
         self.compute_dtype = compute_dtype
         self.tokenizer = model.tokenizer
         self.codec = ActionCodec(self.cfg.action_q01, self.cfg.action_q99, self.cfg.action_bins)
-        from slotvla.accounting import measure_step_flops
-        from slotvla.libero.proprio import PROPRIO_DIM, PROPRIO_MEANING, PROPRIO_RANGE
-        from slotvla.libero.protocol import ACTION_MEANING
-
         with self._autocast():
             flops = measure_step_flops(model, self.device)
         self.spec = PolicySpec(
