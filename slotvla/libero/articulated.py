@@ -1,9 +1,10 @@
 """Scripted skills that move things without grasping them: drag a dish across the table, push a knob
 round, slide a bowl out from under a drawer, hook a drawer open.
 
-Each skill is a generator over the expert's control primitives (`_move`, `_toward`, and `_move_pose`
-here for a tilted hand), like the pick-and-place skills of `expert.py`, and watches the live state every
-step (the object's position, the joint's angle) rather than replaying a fixed path. The geometry
+Each skill is a generator over the hand's motions (`motion.Hand`: `move`, `toward`, and `move_pose` for
+a tilted hand), like the pick-and-place skills of `expert.py`, and watches the live state every
+step (the object's position, the joint's angle) rather than replaying a fixed path. A skill is handed
+the `ScriptedExpert` that runs it and uses its public `scene`, `config`, `hand` and `phase`. The geometry
 helpers (`region_goal`, `inside_region`, `knob_contact`, `rotate2`) are pure numpy.
 """
 
@@ -14,9 +15,9 @@ from collections.abc import Iterator
 import numpy as np
 
 from slotvla.libero.goals import PickPlace, TurnOn, UnsupportedTask
+from slotvla.libero.motion import CLOSE, Hand
 from slotvla.libero.rotations import DOWN, axis_angle, hand_rotation
 
-CLOSE = 1.0
 FINGERTIP_BELOW_SITE = 0.013  # the closed fingertips reach this far below the grip site (measured)
 PUSH_PRESS = 0.008  # the fingertips aim this far below the dish's floor: the normal force friction needs
 PUSH_LEAD = 0.02  # each step aims this far ahead of the fingertips
@@ -50,17 +51,17 @@ def push_to_region(expert, step: PickPlace) -> Iterator[np.ndarray]:
     z = floor + FINGERTIP_BELOW_SITE - PUSH_PRESS
     above = max(float(box.hi[2]) + cfg.approach_height, sc.eef_pos()[2])
     u = _unit(goal - obj)
-    yield from expert._move(np.r_[sc.eef_pos()[:2], above], CLOSE, u, tol=0.03)
-    yield from expert._move(np.r_[obj, above], CLOSE, u)
-    yield from expert._move(np.r_[obj, z + 0.01], CLOSE, u, tol=0.006)
+    yield from expert.hand.move(np.r_[sc.eef_pos()[:2], above], CLOSE, u, tol=0.03)
+    yield from expert.hand.move(np.r_[obj, above], CLOSE, u)
+    yield from expert.hand.move(np.r_[obj, z + 0.01], CLOSE, u, tol=0.006)
     for _ in range(cfg.waypoint_steps * 2):
         obj = sc.body_pos(step.obj)[:2]
         if inside_region(obj, center, half, inset=PUSH_DONE_INSET):
             break
         u = _unit(goal - obj)
         aim = sc.eef_pos()[:2] + u * PUSH_LEAD
-        yield _slow(expert._toward(np.r_[aim, z], CLOSE, u), PUSH_SPEED)
-    yield from expert._move(sc.eef_pos() + np.r_[0, 0, 0.06], CLOSE, None, tol=0.02)
+        yield _slow(expert.hand.toward(np.r_[aim, z], CLOSE, u), PUSH_SPEED)
+    yield from expert.hand.move(sc.eef_pos() + np.r_[0, 0, 0.06], CLOSE, None, tol=0.02)
 
 
 def turn_on_knob(expert, step: TurnOn) -> Iterator[np.ndarray]:
@@ -73,18 +74,18 @@ def turn_on_knob(expert, step: TurnOn) -> Iterator[np.ndarray]:
     sc = expert.scene
     expert.phase = f"turn on {step.fixture}"
     knob = Knob.of(sc, step.fixture)
-    yield from expert._move(np.r_[sc.eef_pos()[:2], max(knob.top + 0.08, sc.eef_pos()[2])], CLOSE, None, tol=0.03)
+    yield from expert.hand.move(np.r_[sc.eef_pos()[:2], max(knob.top + 0.08, sc.eef_pos()[2])], CLOSE, None, tol=0.03)
     start = knob.contact_point(0.0)
-    yield from expert._move(np.r_[start, knob.top + 0.05], CLOSE, knob.radial_dir(0.0))
-    yield from expert._move(np.r_[start, knob.push_z], CLOSE, knob.radial_dir(0.0), tol=0.006)
+    yield from expert.hand.move(np.r_[start, knob.top + 0.05], CLOSE, knob.radial_dir(0.0))
+    yield from expert.hand.move(np.r_[start, knob.push_z], CLOSE, knob.radial_dir(0.0), tol=0.006)
     q0 = knob.angle()
     for _ in range(expert.config.waypoint_steps * 2):
         turned = knob.angle() - q0
         if knob.angle() >= knob.on_at + KNOB_MARGIN:
             break
         aim = knob.contact_point(turned + KNOB_LEAD)
-        yield expert._toward(np.r_[aim, knob.push_z], CLOSE, knob.radial_dir(turned + KNOB_LEAD))
-    yield from expert._move(sc.eef_pos() + np.r_[0, 0, 0.06], CLOSE, None, tol=0.02)
+        yield expert.hand.toward(np.r_[aim, knob.push_z], CLOSE, knob.radial_dir(turned + KNOB_LEAD))
+    yield from expert.hand.move(sc.eef_pos() + np.r_[0, 0, 0.06], CLOSE, None, tol=0.02)
 
 
 class Knob:
@@ -217,7 +218,7 @@ def graspable_at(expert, obj: str, spot: np.ndarray) -> bool:
     ring = [spot + np.array([np.cos(a), np.sin(a)]) * radius for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
     if not sc.column_free([spot, *ring], float(box.hi[2]) + LIFT_CLEARANCE, float(box.lo[2]) + 0.01, obj):
         return False
-    return bool(expert._rim_sides(obj, box, spot)[1])
+    return bool(expert.hand.rim_sides(obj, box, spot)[1])
 
 
 def nudge(expert, obj: str, shift: np.ndarray) -> Iterator[np.ndarray]:
@@ -231,21 +232,21 @@ def nudge(expert, obj: str, shift: np.ndarray) -> Iterator[np.ndarray]:
     across = _perpendicular(d)  # the closed fingers' narrow side (2.4 cm) faces the wall
     z = float(box.hi[2]) - NUDGE_DEPTH + FINGERTIP_BELOW_SITE
     inner = float(min(box.size[0], box.size[1]) / 2) - 0.006 - 0.012  # wall thickness, half a finger
-    yield from expert._move(np.r_[sc.eef_pos()[:2], max(float(box.hi[2]) + cfg.approach_height, sc.eef_pos()[2])],
+    yield from expert.hand.move(np.r_[sc.eef_pos()[:2], max(float(box.hi[2]) + cfg.approach_height, sc.eef_pos()[2])],
                             CLOSE, across, tol=0.03)
-    yield from expert._move(np.r_[start, float(box.hi[2]) + cfg.approach_height], CLOSE, across)
-    yield from expert._move(np.r_[start, z], CLOSE, across, tol=0.006)
+    yield from expert.hand.move(np.r_[start, float(box.hi[2]) + cfg.approach_height], CLOSE, across)
+    yield from expert.hand.move(np.r_[start, z], CLOSE, across, tol=0.006)
     for _ in range(cfg.waypoint_steps):
         if np.dot(sc.body_pos(obj)[:2] - start, d) >= dist:
             break
         aim = sc.eef_pos()[:2] + d * PUSH_LEAD
         if np.dot(sc.eef_pos()[:2] - start, d) > inner + dist + 0.01:  # the bowl stayed behind
             break
-        yield _slow(expert._toward(np.r_[aim, z], CLOSE, across), PUSH_SPEED)
+        yield _slow(expert.hand.toward(np.r_[aim, z], CLOSE, across), PUSH_SPEED)
     # Back up and turn the hand back to its home rotation: the way the nudge turned it, not the other
     # (a skill that starts from a hand turned half round swings the arm about).
-    home = expert.home_rot @ expert._closing_local
-    yield from _move_pose(expert, np.r_[sc.eef_pos()[:2] - d * 0.02, float(box.hi[2]) + cfg.approach_height], DOWN,
+    home = expert.hand.home_rot @ expert.hand.closing_local
+    yield from expert.hand.move_pose(np.r_[sc.eef_pos()[:2] - d * 0.02, float(box.hi[2]) + cfg.approach_height], DOWN,
                           home, tol=0.02, rot_tol=np.inf)  # the next skill finishes the turn on its way
 
 
@@ -272,20 +273,20 @@ def open_drawer(expert, step) -> Iterator[np.ndarray]:
     drawer = Drawer.of(sc, step.region)
     o = drawer.opening
     approach = -o * np.cos(DRAWER_PITCH) + np.r_[0, 0, -1.0] * np.sin(DRAWER_PITCH)
-    closing = nearer_closing(expert, approach, np.r_[-o[1], o[0], 0.0])  # across the slide: along the bar
+    closing = nearer_closing(expert.hand, approach, np.r_[-o[1], o[0], 0.0])  # across the slide: along the bar
     site_from_tip = -approach * FINGERTIP_BELOW_SITE
     # Turn in two stages, about the vertical first and then down-forward about the closing axis: a
     # single turn of 150 degrees or more swings the arm about (seen after a nudge had turned the hand).
     lift = np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], drawer.hook_point()[2] + 0.08)]
     expert.phase = f"open {step.region}: turn"
-    yield from _move_pose(expert, lift, DOWN, closing, tol=0.03, rot_tol=0.6)
+    yield from expert.hand.move_pose(lift, DOWN, closing, tol=0.03, rot_tol=0.6)
     for _ in range(DRAWER_TRIES):
         # Turn the hand in front of the bar, well clear of it, then lay the fingertips over its back edge.
         front = drawer.hook_point() + site_from_tip + o * 0.10 + np.r_[0, 0, 0.03]
         expert.phase = f"open {step.region}: hook"
-        yield from _move_pose(expert, front + np.r_[0, 0, 0.03], approach, closing, tol=0.03, rot_tol=0.2)
-        yield from _move_pose(expert, front, approach, closing, tol=0.02, rot_tol=0.1)
-        yield from _move_pose(expert, drawer.hook_point() + site_from_tip + np.r_[0, 0, 0.01], approach, closing,
+        yield from expert.hand.move_pose(front + np.r_[0, 0, 0.03], approach, closing, tol=0.03, rot_tol=0.2)
+        yield from expert.hand.move_pose(front, approach, closing, tol=0.02, rot_tol=0.1)
+        yield from expert.hand.move_pose(drawer.hook_point() + site_from_tip + np.r_[0, 0, 0.01], approach, closing,
                               tol=0.006)
         opened: list[float] = []
         expert.phase = f"open {step.region}: pull"
@@ -296,11 +297,11 @@ def open_drawer(expert, step) -> Iterator[np.ndarray]:
             if len(opened) > 20 and opened[-1] - opened[-21] < 0.005:  # the fingertips are not pulling it
                 break
             aim = drawer.hook_point() + site_from_tip + o * 0.03 + np.r_[0, 0, -0.012]
-            yield _slow(_toward_pose(expert, aim, approach, closing), DRAWER_PULL_SPEED)
+            yield _slow(expert.hand.toward_pose(aim, approach, closing), DRAWER_PULL_SPEED)
         if drawer.opened() >= drawer.open_at + 0.01:
             break
-        yield from _move_pose(expert, sc.eef_pos() + o * 0.04 + np.r_[0, 0, 0.03], approach, closing, tol=0.02)
-    yield from _move_pose(expert, sc.eef_pos() + o * 0.03 + np.r_[0, 0, 0.06], approach, closing, tol=0.02)
+        yield from expert.hand.move_pose(sc.eef_pos() + o * 0.04 + np.r_[0, 0, 0.03], approach, closing, tol=0.02)
+    yield from expert.hand.move_pose(sc.eef_pos() + o * 0.03 + np.r_[0, 0, 0.06], approach, closing, tol=0.02)
 
 
 class Drawer:
@@ -362,39 +363,14 @@ class Drawer:
         return self._hook0 + moved
 
 
-def _move_pose(expert, goal, approach, closing, tol: float, rot_tol: float = 0.08):
-    """Step toward a position and a tilted hand orientation until both are reached or the hand stalls."""
-    from slotvla.libero.expert import STALL_STEPS  # expert.py imports this module
-
-    errors: list[float] = []
-    for _ in range(expert.config.waypoint_steps):
-        err = float(np.linalg.norm(goal - expert.scene.eef_pos()))
-        if err < tol and np.linalg.norm(_pose_rot_error(expert, approach, closing)) < rot_tol:
-            return
-        errors.append(err)
-        # twice the expert's stall window: a tilted hand turns while it moves, so it is given longer
-        if len(errors) > 2 * STALL_STEPS and errors[-2 * STALL_STEPS - 1] - err < 0.002 and err < 0.05:
-            return
-        yield _toward_pose(expert, goal, approach, closing)
-
-
-def _toward_pose(expert, goal, approach, closing) -> np.ndarray:
-    return expert._action(goal, _pose_rot_error(expert, approach, closing), CLOSE)
-
-
-def _pose_rot_error(expert, approach, closing) -> np.ndarray:
-    rot = expert.scene.eef_rot()
-    return axis_angle(hand_rotation(expert._closing_local, closing, approach) @ rot.T)
-
-
-def nearer_closing(expert, approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
+def nearer_closing(hand: Hand, approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
     """`closing` or its opposite, whichever hand rotation is nearer the hand's rotation at the start of the
     episode (the robot's home pose, wrist mid-range).
 
     The fingers are symmetric, but the two rotations are not: turning the hand from pointing down to
     pointing into a cabinet, the farther one runs the wrist into its joint limit (seen in the sim: 0/5
     drawers opened with it, 5/5 with the nearer). Chosen once per skill so the hand never flips midway."""
-    home = expert.home_rot
-    angles = [np.linalg.norm(axis_angle(hand_rotation(expert._closing_local, s * closing, approach) @ home.T))
+    home = hand.home_rot
+    angles = [np.linalg.norm(axis_angle(hand_rotation(hand.closing_local, s * closing, approach) @ home.T))
               for s in (1.0, -1.0)]
     return closing if angles[0] <= angles[1] else -closing

@@ -5,7 +5,7 @@ to grasp into a table region, through the env's own OSC_POSE controller, so its 
 7-D deltas a learned policy emits. Each skill is a generator that looks at the live scene every step
 and yields one action, which keeps the closed loop (objects slip, the arm lags the set point) in one
 readable place. Grasping skills are here; those that move things without a grasp (hook a drawer, push
-a knob round, slide a dish or a bowl) are in `articulated.py`.
+a knob round, slide a dish or a bowl) are in `articulated.py`; both drive the hand through `motion.Hand`.
 
 Contract (docs/dev/CONTRACTS.md):
 
@@ -18,42 +18,17 @@ Contract (docs/dev/CONTRACTS.md):
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import numpy as np
 
 from slotvla.libero.articulated import Drawer, Knob, nudge, nudge_shift, open_drawer, push_to_region, turn_on_knob
 from slotvla.libero.goals import OpenDrawer, PickPlace, Step, TurnOn, UnsupportedTask, plan_from_goal
-from slotvla.libero.rotations import DOWN, axis_angle, hand_rotation
+from slotvla.libero.motion import CLOSE, OPEN, ExpertConfig, Hand
 from slotvla.libero.scene import Scene
 
 __all__ = ["ExpertConfig", "ScriptedExpert", "UnsupportedTask"]
 
-OPEN, CLOSE = -1.0, 1.0
-# OSC_POSE maps an action of 1.0 to 0.05 m and 0.5 rad of set-point motion (the controller's output_max).
-POS_SCALE, ROT_SCALE = 0.05, 0.5
 MAX_GRASP_WIDTH = 0.075  # the Panda's fingers open to about 8 cm
-HAND_HALF_LENGTH, HAND_ABOVE_SITE, HAND_HEIGHT = 0.10, 0.024, 0.13  # the Panda hand's box around the grip site
-STALL_STEPS = 12  # a waypoint is given up when the hand came less than 2 mm closer in this many steps
-
-
-@dataclass(frozen=True)
-class ExpertConfig:
-    """Gains and margins of the scripted expert (metres, radians, steps)."""
-
-    pos_gain: float = 1.0  # action = gain * error / POS_SCALE, before clipping
-    max_speed: float = 1.0  # clip of the position action
-    rot_gain: float = 1.0
-    tol: float = 0.008  # a waypoint is reached within this distance
-    approach_height: float = 0.08  # above the object's top before descending
-    grasp_depth: float = 0.03  # how far below the object's top the fingers close
-    floor_clearance: float = 0.012  # the grip site stays this far above the object's bottom
-    close_steps: int = 14
-    open_steps: int = 12
-    clearance: float = 0.05  # the carried object's bottom stays this far above the target's top
-    release_height: float = 0.02  # release when the object's bottom is this far above the target
-    waypoint_steps: int = 120  # give up on a waypoint after this many steps
-    retries: int = 2
 
 
 class ScriptedExpert:
@@ -68,6 +43,7 @@ class ScriptedExpert:
         self.scene = Scene(env)
         self._skills: Iterator[np.ndarray] | None = None
         self._push: set[PickPlace] = set()  # steps whose object is pushed, not carried
+        self.hand: Hand | None = None  # made at `reset`, from the scene in its initial state
         self.phase = "idle"
 
     @classmethod
@@ -102,8 +78,7 @@ class ScriptedExpert:
     def reset(self, obs=None) -> None:
         """Start the plan from the current simulator state (call after set_init_state)."""
         self.scene = Scene(self.env)
-        self._closing_local = self._finger_axis_local()
-        self.home_rot = self.scene.eef_rot()  # (3, 3) the hand at the start: its wrist is mid-range
+        self.hand = Hand(self.scene, self.config)
         self._skills = self._run_plan()
         self.phase = "start"
 
@@ -126,7 +101,7 @@ class ScriptedExpert:
                 yield from self._turn_on(step)
         self.phase = "done"
         while True:
-            yield self._hold(OPEN)
+            yield self.hand.hold(OPEN)
 
     # --- skills ----------------------------------------------------------------------------------
     def _pick_place(self, step: PickPlace) -> Iterator[np.ndarray]:
@@ -152,14 +127,14 @@ class ScriptedExpert:
         grasp_xy, closing = self._grasp_xy_and_axis(obj, box)
         grasp_z = max(box.hi[2] - cfg.grasp_depth, box.lo[2] + cfg.floor_clearance)
         above = max(box.hi[2] + cfg.approach_height, sc.eef_pos()[2])
-        yield from self._move(np.r_[sc.eef_pos()[:2], above], OPEN, closing, tol=0.03)
-        yield from self._move(np.r_[grasp_xy, above], OPEN, closing)
-        yield from self._move(np.r_[grasp_xy, grasp_z], OPEN, closing, tol=0.005)
+        yield from self.hand.move(np.r_[sc.eef_pos()[:2], above], OPEN, closing, tol=0.03)
+        yield from self.hand.move(np.r_[grasp_xy, above], OPEN, closing)
+        yield from self.hand.move(np.r_[grasp_xy, grasp_z], OPEN, closing, tol=0.005)
         for _ in range(cfg.close_steps):
-            yield self._toward(np.r_[grasp_xy, grasp_z], CLOSE, closing)
+            yield self.hand.toward(np.r_[grasp_xy, grasp_z], CLOSE, closing)
         z0 = sc.box(obj).lo[2]
         lift = np.r_[sc.eef_pos()[:2], grasp_z + 0.08]
-        yield from self._move(lift, CLOSE, closing, tol=0.02)
+        yield from self.hand.move(lift, CLOSE, closing, tol=0.02)
         return sc.box(obj).lo[2] > z0 + 0.03 and sc.finger_gap() > 0.002
 
     def _place(self, step: PickPlace):
@@ -170,27 +145,27 @@ class ScriptedExpert:
         below = sc.eef_pos()[2] - sc.box(step.obj).lo[2]  # hand height above the held object's bottom
         carry_z = max(sc.eef_pos()[2], target_top + cfg.clearance + below)
         grip = sc.eef_pos() - sc.body_pos(step.obj)  # the held object's offset from the hand
-        yield from self._move(np.r_[sc.eef_pos()[:2], carry_z], CLOSE, None, tol=0.02)
+        yield from self.hand.move(np.r_[sc.eef_pos()[:2], carry_z], CLOSE, None, tol=0.02)
         for _ in range(cfg.waypoint_steps * 2):
             offset = sc.eef_pos()[:2] - sc.body_pos(step.obj)[:2]
             if np.linalg.norm(sc.eef_pos() - sc.body_pos(step.obj) - grip) > 0.04:
                 # Dropped: the object no longer moves with the hand (chasing it would run away).
                 for _ in range(cfg.open_steps):
-                    yield self._hold(OPEN)
+                    yield self.hand.hold(OPEN)
                 return False
             goal = np.r_[target_xy + offset, carry_z]
             if np.linalg.norm(goal - sc.eef_pos()) < cfg.tol:
                 break
-            yield self._toward(goal, CLOSE, None)
+            yield self.hand.toward(goal, CLOSE, None)
         release = target_top + cfg.release_height + (0.02 if step.relation == "in" else 0.0)
         for _ in range(cfg.waypoint_steps):
             if sc.box(step.obj).lo[2] <= release:
                 break
             offset = sc.eef_pos()[:2] - sc.body_pos(step.obj)[:2]
-            yield self._toward(np.r_[target_xy + offset, release + below - 0.01], CLOSE, None)
+            yield self.hand.toward(np.r_[target_xy + offset, release + below - 0.01], CLOSE, None)
         for _ in range(cfg.open_steps):
-            yield self._hold(OPEN)
-        yield from self._move(sc.eef_pos() + np.r_[0, 0, 0.08], OPEN, None, tol=0.02)
+            yield self.hand.hold(OPEN)
+        yield from self.hand.move(sc.eef_pos() + np.r_[0, 0, 0.08], OPEN, None, tol=0.02)
         return True
 
     def _open_drawer(self, step: OpenDrawer) -> Iterator[np.ndarray]:
@@ -224,38 +199,10 @@ class ScriptedExpert:
         where some side allows it, whose hand has one too (an opened drawer can overhang the bowl)."""
         center = box.center[:2]
         radius = min(box.size[0], box.size[1]) / 2
-        fingers_free, hand_free = self._rim_sides(obj, box, center)
+        fingers_free, hand_free = self.hand.rim_sides(obj, box, center)
         toward_hand = self.scene.eef_pos()[:2] - center
         choice = (hand_free or fingers_free or [toward_hand / (np.linalg.norm(toward_hand) + 1e-9)])[0]
         return center + choice * (radius - 0.015), choice
-
-    def _rim_sides(self, obj: str, box, center: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Radial directions, nearest the hand's side first, in which a bowl standing at `center` could be
-        grasped by its rim: those whose outside finger has a free way down, and those whose hand has too."""
-        cfg, sc = self.config, self.scene
-        radius = min(box.size[0], box.size[1]) / 2
-        toward_hand = sc.eef_pos()[:2] - center
-        base = np.arctan2(toward_hand[1], toward_hand[0])
-        z_lo = max(box.hi[2] - cfg.grasp_depth, box.lo[2] + cfg.floor_clearance) - 0.01
-        z_hi = box.hi[2] + cfg.approach_height
-        angles = [base + np.deg2rad(30 * ((k + 1) // 2) * (1 if k % 2 else -1)) for k in range(12)]  # 0, +-30, ...
-        fingers_free, hand_free = [], []
-        for angle in angles:
-            radial = np.array([np.cos(angle), np.sin(angle)])
-            across = np.array([-radial[1], radial[0]])
-            outer = center + radial * (radius + 0.025)  # where the outside finger goes down
-            if not sc.column_free((outer - across * 0.01, outer, outer + across * 0.01), z_hi, z_lo, obj):  # 2 cm
-                continue
-            fingers_free.append(radial)
-            grip = center + radial * (radius - 0.015)
-            # The hand is about 20 cm along the closing axis and 7 cm across, from 2.4 cm above the grip site
-            # up, and is swept from above the approach height down to the grasp; a 1 cm grid of rays finds a
-            # drawer's half-centimetre front panel.
-            along = np.linspace(-HAND_HALF_LENGTH, HAND_HALF_LENGTH, 21)
-            footprint = [grip + radial * a + across * b for a in along for b in np.linspace(-0.035, 0.035, 8)]
-            if sc.column_free(footprint, z_hi + HAND_HEIGHT, z_lo + 0.01 + HAND_ABOVE_SITE, obj):
-                hand_free.append(radial)
-        return fingers_free, hand_free
 
     def _target_point(self, step: PickPlace) -> tuple[np.ndarray, float]:
         """The target's xy (where the object's body goes) and the height of its top surface."""
@@ -272,55 +219,6 @@ class ScriptedExpert:
 
     def _drawer_open(self, region: str) -> bool:
         return bool(self.scene.object_state(region).is_open())
-
-    def _finger_axis_local(self) -> np.ndarray:
-        """The fingers' closing axis in the grip site's frame (measured, so no gripper model is assumed)."""
-        sim = self.scene.sim
-        left = np.array(sim.data.body_xpos[sim.model.body_name2id("gripper0_leftfinger")])
-        right = np.array(sim.data.body_xpos[sim.model.body_name2id("gripper0_rightfinger")])
-        d = left - right
-        return self.scene.eef_rot().T @ (d / (np.linalg.norm(d) + 1e-9))
-
-    # --- control ---------------------------------------------------------------------------------
-    def _move(self, goal: np.ndarray, gripper: float, closing, tol: float | None = None):
-        """Step toward `goal` until within `tol`, or until the hand stalls (blocked by contact or reach)."""
-        tol = self.config.tol if tol is None else tol
-        errors: list[float] = []
-        for _ in range(self.config.waypoint_steps):
-            err = float(np.linalg.norm(goal - self.scene.eef_pos()))
-            if err < tol:
-                return
-            errors.append(err)
-            if len(errors) > STALL_STEPS and errors[-STALL_STEPS - 1] - err < 0.002:
-                return
-            yield self._toward(goal, gripper, closing)
-
-    def _toward(self, goal: np.ndarray, gripper: float, closing) -> np.ndarray:
-        """One action that moves the grip site toward `goal`, pointing down, fingers closing along `closing`."""
-        return self._action(goal, self._rot_error(closing), gripper)
-
-    def _action(self, goal: np.ndarray, rot_error: np.ndarray, gripper: float) -> np.ndarray:
-        """One OSC_POSE action: the grip site toward `goal`, the hand turned by `rot_error` (world axis-angle)."""
-        cfg = self.config
-        dpos = np.clip(cfg.pos_gain * (goal - self.scene.eef_pos()) / POS_SCALE, -cfg.max_speed, cfg.max_speed)
-        drot = np.clip(cfg.rot_gain * rot_error / ROT_SCALE, -1.0, 1.0)
-        return np.r_[dpos, drot, gripper]
-
-    def _hold(self, gripper: float) -> np.ndarray:
-        return np.r_[np.zeros(3), np.clip(self._rot_error(None) / ROT_SCALE, -1, 1), gripper]
-
-    def _rot_error(self, closing) -> np.ndarray:
-        """World-frame axis-angle from the current hand rotation to the desired one.
-
-        The fingers are symmetric, so `closing` and its opposite are the same grasp: the nearer is taken."""
-        rot = self.scene.eef_rot()
-        current = rot @ self._closing_local
-        current_h = current[:2] / (np.linalg.norm(current[:2]) + 1e-9)
-        want = current_h if closing is None else np.asarray(closing, dtype=float)
-        if float(np.dot(want, current_h)) < 0:
-            want = -want
-        desired = hand_rotation(self._closing_local, np.r_[want, 0.0], DOWN)
-        return axis_angle(desired @ rot.T)
 
 
 def _is_drawer_region(name: str) -> bool:
