@@ -143,10 +143,10 @@ def test_episodes_at_different_steps_share_a_batch(policy):
         ea.act(*obs[0])
         ea.act(*obs[1])
         # B first: its batch waits for A, which was just answered and so is expected soon
-        fb = c._stub.Act.future(
+        fb = c.transport.stub.Act.future(
             pb.ActRequest(episode_id=eb.episode_id, step=0, observation=encode_observation(*obs[0]))
         )
-        fa = c._stub.Act.future(
+        fa = c.transport.stub.Act.future(
             pb.ActRequest(episode_id=ea.episode_id, step=2, observation=encode_observation(*obs[2]))
         )
         ra, rb = fa.result(timeout=60), fb.result(timeout=60)
@@ -162,10 +162,10 @@ def test_second_act_in_flight_is_failed_precondition(policy):
         eb = c.start_episode(INSTRUCTION, seed=2)
         ea.act(*obs[0])  # A was just answered: B's next Act waits for A (up to 3 s)
         request = pb.ActRequest(episode_id=eb.episode_id, step=0, observation=encode_observation(*obs[1]))
-        first = c._stub.Act.future(request)
+        first = c.transport.stub.Act.future(request)
         time.sleep(0.3)  # let the first reach the batcher
         with pytest.raises(grpc.RpcError) as err:
-            c._stub.Act(request, timeout=30)
+            c.transport.stub.Act(request, timeout=30)
         assert err.value.code() == grpc.StatusCode.FAILED_PRECONDITION
         assert "in flight" in err.value.details()
         assert first.result(timeout=60).step == 0

@@ -50,7 +50,8 @@ def test_scrape_matches_the_calls_made(policy):
         for _ in range(3):
             a.act(*obs)
             b.act(*obs)
-        replay = client._stub.Act(pb.ActRequest(episode_id=a.episode_id, step=2, observation=encode_observation(*obs)))
+        request = pb.ActRequest(episode_id=a.episode_id, step=2, observation=encode_observation(*obs))
+        replay = client.transport.stub.Act(request)
         assert replay.replayed
         a.step = 7
         with pytest.raises(PolicyError) as err:

@@ -61,8 +61,8 @@ def test_another_client_cannot_see_act_on_or_end_an_episode(server, policy):
         stolen.episode_id = "job-7"  # bob addresses alice's episode by its id
         stolen.step = 1
         act = _error(lambda: stolen.act(*_obs(policy)))
-        unknown = _error(lambda: bob._call(bob._stub.EndEpisode, _end("never-used")))
-        end = _error(lambda: bob._call(bob._stub.EndEpisode, _end("job-7")))
+        unknown = _error(lambda: bob.transport.call("EndEpisode", _end("never-used")))
+        end = _error(lambda: bob.transport.call("EndEpisode", _end("job-7")))
         assert act.code == end.code == unknown.code == grpc.StatusCode.NOT_FOUND
         assert end.details.replace("job-7", "never-used") == unknown.details  # indistinguishable
         streamed = bob.stream_episode("open the drawer", seed=0, episode_id="job-9")

@@ -55,7 +55,7 @@ def test_sigterm_finishes_in_flight_calls_and_refuses_new_ones(checkpoint, tmp_p
             a = client.start_episode("open the drawer", seed=0)
             b = client.start_episode("close the drawer", seed=1)
             a.act(*obs)  # A was just answered, so B's next step waits for A in the batcher (up to 4 s)
-            in_flight = client._stub.Act.future(
+            in_flight = client.transport.stub.Act.future(
                 pb.ActRequest(episode_id=b.episode_id, step=0, observation=encode_observation(*obs)), timeout=60
             )
             time.sleep(0.5)

@@ -13,6 +13,7 @@ from .images import encode_image, encode_observation
 from .results import ActResult, Explanation
 from .routing import EPISODE_KEY
 from .streamed import StreamedEpisode
+from .transport import Transport
 
 __all__ = [
     "EPISODE_KEY",
@@ -22,6 +23,7 @@ __all__ = [
     "PolicyClient",
     "PolicyError",
     "StreamedEpisode",
+    "Transport",
     "encode_image",
     "encode_observation",
 ]

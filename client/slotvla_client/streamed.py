@@ -10,7 +10,7 @@ README's serving benchmark, `slotvla bench --stream`). What it gives up:
 
 Use `Episode` (unary `Act`) where steps must survive a reconnect; use this beside a robot that streams.
 A silent server holds `act` for up to `deadline_s`. One thread per `StreamedEpisode`: its steps are
-ordered messages on one call (the `PolicyClient` under it may be shared).
+ordered messages on one call (the `PolicyClient` and `Transport` under it may be shared).
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import queue
 import time
 import weakref
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
 
 import grpc
 import numpy as np
@@ -29,10 +28,7 @@ from ._proto import policy_pb2 as pb
 from .errors import PolicyError
 from .images import act_request
 from .results import ActResult
-from .routing import with_episode
-
-if TYPE_CHECKING:
-    from .client import PolicyClient
+from .transport import Transport
 
 _END = object()  # put on the request queue: the client half-closes the stream
 
@@ -40,8 +36,8 @@ _END = object()  # put on the request queue: the client half-closes the stream
 class StreamedEpisode:
     """One live episode on one `StreamEpisode` call: `act` once per control step, then `end` (or `with`)."""
 
-    def __init__(self, client: PolicyClient, started: pb.StartEpisodeResponse, deadline_s: float) -> None:
-        self._client = client
+    def __init__(self, transport: Transport, started: pb.StartEpisodeResponse, deadline_s: float) -> None:
+        self._transport = transport
         self.episode_id: str = started.episode_id
         self.seed: int = int(started.seed)
         self.model_info: pb.ModelInfo = started.model_info
@@ -50,9 +46,7 @@ class StreamedEpisode:
         self.ended = False
         # gRPC reads the requests on its own thread, from this blocking iterator
         self._requests: queue.SimpleQueue = queue.SimpleQueue()
-        self._responses = client._stub.StreamEpisode(
-            iter(self._requests.get, _END), timeout=deadline_s, metadata=with_episode(client._metadata, self.episode_id)
-        )
+        self._responses = transport.stream_episode(iter(self._requests.get, _END), self.episode_id, deadline_s)
         # dropped without end(): the call is cancelled by gRPC, and its request thread must not wait forever
         weakref.finalize(self, self._requests.put, _END)
 
@@ -114,11 +108,8 @@ class StreamedEpisode:
             # the server learns which episode a stream carries from its first step: none was answered, so
             # end the episode by name (a first step that failed may have ended it already)
             with contextlib.suppress(PolicyError):
-                self._client._call(
-                    self._client._stub.EndEpisode,
-                    pb.EndEpisodeRequest(episode_id=self.episode_id),
-                    episode_id=self.episode_id,
-                )
+                request = pb.EndEpisodeRequest(episode_id=self.episode_id)
+                self._transport.call("EndEpisode", request, episode_id=self.episode_id)
 
     def __enter__(self) -> StreamedEpisode:
         return self
