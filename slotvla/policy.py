@@ -78,7 +78,9 @@ class Explanation:
 
 
 @dataclass(frozen=True)
-class StepResult:
+class BatchStepResult:
+    """What `SlotVLAPolicy.step` gives for a batch of episodes: one row of each per episode."""
+
     actions: np.ndarray  # (B, action_dim) float32 in env units
     states: list[EpisodeState]
     explanations: list[Explanation] | None
@@ -205,7 +207,7 @@ class SlotVLAPolicy:
     @torch.inference_mode()
     def step(
         self, states: list[EpisodeState], images: np.ndarray, proprio: np.ndarray, explain: bool = False
-    ) -> StepResult:
+    ) -> BatchStepResult:
         """Advance each episode by one step: images (B, n_cam, H, W, 3) uint8 upright, proprio (B, P)."""
         b = len(states)
         if b == 0:
@@ -239,7 +241,7 @@ class SlotVLAPolicy:
             for i, s in enumerate(states)
         ]
         explanations = self._explain(p) if explain and p.slots is not None else None
-        return StepResult(actions=actions, states=new_states, explanations=explanations, language_tokens=lengths)
+        return BatchStepResult(actions=actions, states=new_states, explanations=explanations, language_tokens=lengths)
 
     def _start_slots(self, states: list[EpisodeState]) -> torch.Tensor | None:
         """(B, K, d): carried slots where the episode has them (and carryover is on), else mu + sigma * noise."""

@@ -34,7 +34,7 @@ import numpy as np
 
 
 @dataclass(frozen=True)
-class StepOutput:
+class EpisodeStepResult:
     """One episode's share of a batched model step."""
 
     action: np.ndarray  # (action_dim,) float32, env units
@@ -112,7 +112,9 @@ class DynamicBatcher:
         # end before the next one starts, so two never run at once.
         return await asyncio.wrap_future(self._executor.submit(fn, *args))
 
-    def step_now(self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False) -> StepOutput | None:
+    def step_now(
+        self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False
+    ) -> EpisodeStepResult | None:
         """A lone episode's step, run here and now, or None (then `submit`).
 
         It runs only when nobody could share its batch: inline steps are on, the model runs on the
@@ -131,7 +133,7 @@ class DynamicBatcher:
             self._on_batch(1, seconds)
         return self._output(result, 0, item, now, seconds, 1)
 
-    async def submit(self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False) -> StepOutput:
+    async def submit(self, state, images: np.ndarray, proprio: np.ndarray, explain: bool = False) -> EpisodeStepResult:
         """Queue one episode's step and wait for its share of a batched `policy.step`."""
         if self._task is None or self._wake is None:
             raise RuntimeError("DynamicBatcher.start() was not called")
@@ -167,7 +169,7 @@ class DynamicBatcher:
         return self.inline_lone_steps and self._executor is None and not self._pending and self._expected() <= 1
 
     def _step(self, batch: list[_Item]):
-        """Stack the batch and run one policy step -> (StepResult, seconds)."""
+        """Stack the batch and run one policy step -> (BatchStepResult, seconds)."""
         images = np.stack([it.images for it in batch])  # (B, n_cameras, H, W, 3) uint8
         proprio = np.stack([it.proprio for it in batch])  # (B, proprio_dim) float32
         t0 = time.perf_counter()
@@ -194,12 +196,12 @@ class DynamicBatcher:
                 it.future.set_result(self._output(result, i, it, started, seconds, len(batch)))
 
     @staticmethod
-    def _output(result, i: int, it: _Item, started: float, seconds: float, batch_size: int) -> StepOutput:
-        """Row i of a batched step's result as the StepOutput of the call that sent it."""
+    def _output(result, i: int, it: _Item, started: float, seconds: float, batch_size: int) -> EpisodeStepResult:
+        """Row i of a batched step's result as the EpisodeStepResult of the call that sent it."""
         explanation = None
         if it.explain and result.explanations is not None:
             explanation = result.explanations[i]
-        return StepOutput(
+        return EpisodeStepResult(
             action=result.actions[i],
             state=result.states[i],
             explanation=explanation,

@@ -16,7 +16,7 @@ from typing import Any
 from slotvla_client._proto import policy_pb2 as pb
 from slotvla_client._proto import policy_pb2_grpc as pb_grpc
 
-from .batcher import DynamicBatcher, StepOutput
+from .batcher import DynamicBatcher, EpisodeStepResult
 from .errors import (
     Draining,
     EpisodeBusy,
@@ -304,7 +304,7 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         # an episode just answered will likely send its next step soon: the batcher may wait for it
         session.last_act = self.store.clock()
 
-    def _commit(self, session: Session, step: int, out: StepOutput, arrived: float) -> pb.ActResponse:
+    def _commit(self, session: Session, step: int, out: EpisodeStepResult, arrived: float) -> pb.ActResponse:
         """Store a finished step in its session (unless the episode ended meanwhile) -> the answer."""
         try:
             response = self._response(session.episode_id, step, out)
@@ -322,7 +322,7 @@ class PolicyServicer(pb_grpc.PolicyServiceServicer):
         m.visual_tokens.observe(sum(self.tokens))
         return response
 
-    def _response(self, episode_id: str, step: int, out: StepOutput) -> pb.ActResponse:
+    def _response(self, episode_id: str, step: int, out: EpisodeStepResult) -> pb.ActResponse:
         obj, rel, dense = self.tokens
         action = pb.Action(
             values=out.action.tolist(),
