@@ -13,7 +13,7 @@ import pytest
 from slotvla.data import demo_file
 from slotvla.data.annotate import AnnotateJob, plus_path, run_job
 from slotvla.data.noop import kept_frames
-from slotvla.data.rollout import Episode
+from slotvla.data.recording import RecordedEpisode
 
 pytestmark = pytest.mark.sim
 
@@ -24,14 +24,14 @@ STRIDE = 6  # keep every 6th step of the demo so the replay renders ~20 frames
 @pytest.fixture(scope="module")
 def replay(tmp_path_factory):
     from slotvla.data.demos import ENV_KWARGS
-    from slotvla.data.rollout import run_episode
+    from slotvla.data.recording import record_episode
     from slotvla.libero.env import initial_states, make_env, suite_tasks
     from slotvla.libero.expert import ScriptedExpert
 
     task = next(t for t in suite_tasks("libero_goal") if t.name == TASK)
     env = make_env(task, cameras=())
     try:
-        full = run_episode(env, ScriptedExpert.for_task(task, env), task, initial_states(task)[0], 0)
+        full = record_episode(env, ScriptedExpert.for_task(task, env), task, initial_states(task)[0], 0)
     finally:
         env.close()
     assert full.success
@@ -41,7 +41,7 @@ def replay(tmp_path_factory):
     for t in (3, 4):
         actions[t, :6] = 0.0
         actions[t, 6] = actions[2, 6]
-    short = Episode(0, True, full.states[idx], actions, {k: v[idx] for k, v in full.obs.items()},
+    short = RecordedEpisode(0, True, full.states[idx], actions, {k: v[idx] for k, v in full.obs.items()},
                     full.rewards[idx], full.dones[idx])
     root = tmp_path_factory.mktemp("replay")
     source = demo_file.demo_path(root / "demos", "libero_goal", task.name)

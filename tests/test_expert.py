@@ -20,7 +20,7 @@ def test_plan_from_goal_reads_libero_predicates():
 
 @pytest.mark.sim
 def test_expert_solves_a_libero_object_task_from_its_first_initial_state():
-    from slotvla.data.rollout import run_episode
+    from slotvla.data.recording import record_episode
     from slotvla.libero.env import initial_states, make_env, suite_tasks
     from slotvla.libero.expert import ScriptedExpert
 
@@ -30,7 +30,7 @@ def test_expert_solves_a_libero_object_task_from_its_first_initial_state():
     try:
         expert = ScriptedExpert.for_task(task, env)
         assert expert.cameras == ()
-        episode = run_episode(env, expert, task, initial_states(task)[0], 0)
+        episode = record_episode(env, expert, task, initial_states(task)[0], 0)
     finally:
         env.close()
     assert episode.success, f"expert failed after {episode.steps} steps"
@@ -41,7 +41,7 @@ def test_expert_solves_a_libero_object_task_from_its_first_initial_state():
 
 @pytest.mark.sim
 def test_expert_hooks_the_middle_drawer_open_from_its_first_initial_state():
-    from slotvla.data.rollout import run_episode
+    from slotvla.data.recording import record_episode
     from slotvla.libero.env import initial_states, make_env, suite_tasks
     from slotvla.libero.expert import ScriptedExpert
 
@@ -49,7 +49,7 @@ def test_expert_hooks_the_middle_drawer_open_from_its_first_initial_state():
     env = make_env(task, cameras=())
     try:
         expert = ScriptedExpert.for_task(task, env)
-        episode = run_episode(env, expert, task, initial_states(task)[0], 0, max_steps=150)
+        episode = record_episode(env, expert, task, initial_states(task)[0], 0, max_steps=150)
         opened = -env.env.sim.data.qpos[env.env.sim.model.get_joint_qpos_addr("wooden_cabinet_1_middle_level")]
     finally:
         env.close()

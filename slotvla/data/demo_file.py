@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from slotvla.data.rollout import Episode
+from slotvla.data.recording import RecordedEpisode
 
 COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 
@@ -79,7 +79,7 @@ def tries(path: str | os.PathLike) -> dict[int, tuple[bool, int]]:
     return {int(k): (bool(v[0]), int(v[1])) for k, v in raw.items()}
 
 
-def append_episode(path: Path, episode: Episode) -> None:
+def append_episode(path: Path, episode: RecordedEpisode) -> None:
     """Record one try; a successful one is also stored as the next `demo_N`."""
     with _open(path, "a") as f:
         data = f["data"]

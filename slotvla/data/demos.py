@@ -36,7 +36,7 @@ class DemoJob:
 
 def run_job(job: DemoJob) -> dict:
     """Fill one task's demo file; returns counts for the summary. Runs inside a worker process."""
-    from slotvla.data.rollout import run_episode
+    from slotvla.data.recording import record_episode
     from slotvla.libero.env import SAMPLED_INIT_BASE, initial_states, make_env, sampled_initial_state, suite_tasks
     from slotvla.libero.expert import ScriptedExpert, UnsupportedTask
 
@@ -72,7 +72,7 @@ def run_job(job: DemoJob) -> dict:
             break
         try:
             state = states[i] if job.init_states == "fixed" else sampled_initial_state(env, i)
-            episode = run_episode(env, expert, task, state, i)
+            episode = record_episode(env, expert, task, state, i)
         except UnsupportedTask as e:  # a plan step (e.g. a drawer) the expert cannot script yet
             result["unsupported"] = str(e)
             break

@@ -10,8 +10,8 @@ from slotvla.libero.protocol import DUMMY_ACTION, MAX_POLICY_STEPS, SETTLE_STEPS
 
 
 @dataclass
-class Episode:
-    """What one rollout leaves behind; states[t] is the simulator state before actions[t]."""
+class RecordedEpisode:
+    """What one scripted episode leaves behind; states[t] is the simulator state before actions[t]."""
 
     init_index: int
     success: bool
@@ -26,7 +26,9 @@ class Episode:
         return len(self.actions)
 
 
-def run_episode(env, expert, task, init_state: np.ndarray, init_index: int, max_steps: int | None = None) -> Episode:
+def record_episode(
+    env, expert, task, init_state: np.ndarray, init_index: int, max_steps: int | None = None
+) -> RecordedEpisode:
     """Load `init_state`, let objects settle, then step `expert` until success or the suite's step limit.
 
     The settle steps are not recorded: the demo starts where a policy would start (DESIGN.md protocol).
@@ -51,7 +53,7 @@ def run_episode(env, expert, task, init_state: np.ndarray, init_index: int, max_
         dones.append(bool(done))
         if done:
             break
-    return Episode(
+    return RecordedEpisode(
         init_index=init_index,
         success=bool(done),
         states=np.stack(states),
