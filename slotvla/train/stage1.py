@@ -23,7 +23,7 @@ from slotvla.train.losses import (
     tracking_loss,
 )
 from slotvla.train.matcher import HungarianMatcher, Matching
-from slotvla.train.rollout import camera_images, encode_instructions, rollout, slot_noise
+from slotvla.train.window import camera_images, encode_instructions, run_window, slot_noise
 
 
 def stage1_parameters(model: SlotVLA) -> list[nn.Parameter]:
@@ -53,7 +53,7 @@ class Stage1Objective:
         images = camera_images(model, batch["images"].to(device, non_blocking=True))  # (B, T, 1, 3, H, W)
         b, t = images.shape[:2]
         text = encode_instructions(model, list(batch["instruction"]), device)
-        frames = rollout(model, images, text, slot_noise(model, b, device))
+        frames = run_window(model, images, text, slot_noise(model, b, device))
         boxes = torch.stack([f.heads.boxes for f in frames], 1).flatten(0, 1).float()  # (B*T, K, 4)
         obj = torch.stack([f.heads.objectness_logits for f in frames], 1).flatten(0, 1).float()  # (B*T, K)
         masks = torch.stack([f.heads.mask_logits for f in frames], 1).flatten(0, 1).float()  # (B*T, K, h, w)

@@ -13,7 +13,7 @@ from torch import Tensor, nn
 from slotvla.actions import ActionCodec
 from slotvla.model.slotvla import SlotVLA
 from slotvla.train.losses import action_loss
-from slotvla.train.rollout import camera_images, encode_instructions, rollout, slot_noise
+from slotvla.train.window import camera_images, encode_instructions, run_window, slot_noise
 
 
 def frozen_modules(model: SlotVLA) -> list[nn.Module]:
@@ -71,7 +71,7 @@ class Stage2Objective:
         bins = self.codec.to_bins(batch["actions"]).to(device)  # (B, T, 7) int64
         proprio = batch["proprio"].to(device).float()  # (B, T, P)
         text = encode_instructions(model, list(batch["instruction"]), device)
-        frames = rollout(model, images, text, slot_noise(model, b, device))
+        frames = run_window(model, images, text, slot_noise(model, b, device))
         fed = corrupt_fed_bins(bins, self.fed_token_noise if model.training else 0.0, self.codec.bins)
         logits = []
         for i, p in enumerate(frames):

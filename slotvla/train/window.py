@@ -43,7 +43,7 @@ def camera_images(model: SlotVLA, images: Tensor) -> Tensor:
     return images.unsqueeze(2)
 
 
-def rollout(
+def run_window(
     model: SlotVLA,
     images: Tensor,  # (B, T, n_cam, 3, H, W) in [0, 1]
     text: EncodedInstructions,
