@@ -28,7 +28,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from slotvla.libero.env import TaskSpec, initial_states, make_env
-from slotvla.libero.setup import prepare_libero_process
+from slotvla.libero.process_setup import prepare_libero_process
 from slotvla_eval.config import WorkerConfig
 from slotvla_eval.episode import EpisodeRun
 from slotvla_eval.jobs import Job, error_record

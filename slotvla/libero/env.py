@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from slotvla.libero.process_setup import prepare_libero_process
 from slotvla.libero.protocol import check_suite
-from slotvla.libero.setup import prepare_libero_process
 
 
 @dataclass(frozen=True)

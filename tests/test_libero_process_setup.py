@@ -9,7 +9,7 @@ import sys
 def _import_robosuite(prepare: bool) -> str:
     code = "import robosuite"
     if prepare:
-        code = "from slotvla.libero.setup import prepare_libero_process; prepare_libero_process(); " + code
+        code = "from slotvla.libero.process_setup import prepare_libero_process; prepare_libero_process(); " + code
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     return done.stdout + done.stderr
 
