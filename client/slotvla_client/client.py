@@ -23,7 +23,7 @@ import numpy as np
 
 from ._proto import policy_pb2 as pb
 from .errors import PolicyError
-from .images import act_request
+from .messages import act_request
 from .results import ActResult
 from .streamed import StreamedEpisode
 from .transport import Transport

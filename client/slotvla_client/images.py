@@ -1,4 +1,4 @@
-"""numpy camera frames -> `Image` messages (RAW_RGB8, PNG or JPEG).
+"""numpy camera frames -> `Image` messages (RAW_RGB8, PNG or JPEG), and with proprio -> an `Observation`.
 
 RAW costs no CPU and H*W*3 bytes per frame; PNG is lossless and about half that for rendered scenes;
 JPEG is smallest but lossy, so the model sees slightly different pixels than in training. PNG and JPEG
@@ -46,24 +46,6 @@ def encode_image(camera: str, rgb: np.ndarray, encoding: str = "raw", jpeg_quali
             image.save(buf, format="JPEG", quality=int(jpeg_quality))
         data = buf.getvalue()
     return pb.Image(camera=camera, encoding=ENCODINGS[encoding], height=height, width=width, data=data)
-
-
-def act_request(
-    episode_id: str,
-    step: int,
-    images: Mapping[str, np.ndarray],
-    proprio,
-    explain: bool = False,
-    encoding: str = "raw",
-    jpeg_quality: int = 95,
-) -> pb.ActRequest:
-    """One step of an episode as sent by `Act` or on a `StreamEpisode` call."""
-    return pb.ActRequest(
-        episode_id=episode_id,
-        step=step,
-        observation=encode_observation(images, proprio, encoding, jpeg_quality),
-        want_explanation=explain,
-    )
 
 
 def encode_observation(
