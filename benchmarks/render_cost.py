@@ -37,7 +37,7 @@ def main() -> None:
         p.error(f"--frames {args.frames} and --size {args.size} must both be >= 1")
 
     from slotvla.libero.env import initial_states, make_env, parse_task_list
-    from slotvla.libero.setup import prepare_libero_process
+    from slotvla.libero.process_setup import prepare_libero_process
 
     prepare_libero_process()
     import mujoco

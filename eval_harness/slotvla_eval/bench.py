@@ -39,7 +39,7 @@ def camera_bench(suite: str, task_num: int, cameras: tuple[str, ...], image_size
     per CPU second (this process's CPU time) are given too: they hardly depend on such neighbours.
     """
     from slotvla.libero.env import initial_states, make_env, parse_task_list
-    from slotvla.libero.setup import prepare_libero_process
+    from slotvla.libero.process_setup import prepare_libero_process
 
     prepare_libero_process()
     from libero.libero.envs import OffScreenRenderEnv

@@ -321,7 +321,7 @@ def _interleave(client, policy, obs, steps: int, encoding: str, stream: bool = F
 
 def _floor_pairs(policy, obs, steps: int, encoding: str, floor_call):
     """The in-process / floor pairs of `_interleaved_single`; `floor_call` is the floor's method."""
-    from slotvla_client.images import act_request
+    from slotvla_client.messages import act_request
 
     from .grpc_floor import request_bytes
 
