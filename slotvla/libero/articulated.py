@@ -95,7 +95,7 @@ class Knob:
         import mujoco
 
         self.scene, self.joint, self.on_at = scene, joint, on_at
-        model, data = scene._model, scene.sim.data
+        model, data = scene.mj_model, scene.sim.data
         j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)
         body = int(model.jnt_bodyid[j])
         rot = np.asarray(data.xmat[body]).reshape(3, 3)
@@ -105,7 +105,7 @@ class Knob:
             raise UnsupportedTask(f"knob joint {joint!r} is not vertical (axis {self.axis.round(2)})")
         geoms = np.flatnonzero(np.asarray(model.geom_bodyid) == body)
         geoms = geoms[np.asarray(model.geom_contype)[geoms] != 0]
-        boxes = [scene._box_of(np.array([g])) for g in geoms]
+        boxes = [scene.geom_box(np.array([g])) for g in geoms]
         self.top = max(float(b.hi[2]) for b in boxes)
         # The handle is what stands above the dial's flat tick marks; the fingertips push its far end.
         dial = min(float(b.hi[2]) for b in boxes)
@@ -311,7 +311,7 @@ class Drawer:
         import mujoco
 
         self.scene, self.joint = scene, joint
-        model, data = scene._model, scene.sim.data
+        model, data = scene.mj_model, scene.sim.data
         j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)
         self._body = int(model.jnt_bodyid[j])
         axis = np.asarray(data.xmat[self._body]).reshape(3, 3) @ np.asarray(model.jnt_axis[j])
@@ -324,7 +324,7 @@ class Drawer:
         self._q0 = self.scene.joint_qpos(joint)
         geoms = np.flatnonzero(np.asarray(model.geom_bodyid) == self._body)
         self._geoms = geoms = geoms[np.asarray(model.geom_contype)[geoms] != 0]
-        boxes = [scene._box_of(np.array([g])) for g in geoms]
+        boxes = [scene.geom_box(np.array([g])) for g in geoms]
         bar = max(boxes, key=lambda b: float(np.dot(b.center, self.opening)))  # the handle stands out most
         back = min(float(np.dot(c, self.opening)) for c in (bar.lo, bar.hi))
         lateral = bar.center - np.dot(bar.center, self.opening) * self.opening
@@ -355,7 +355,7 @@ class Drawer:
 
     def top(self) -> float:
         """Height of the drawer's highest wall, as it is now (m)."""
-        return float(self.scene._box_of(self._geoms).hi[2])
+        return float(self.scene.geom_box(self._geoms).hi[2])
 
     def hook_point(self) -> np.ndarray:
         """(3,) where the fingertips go: just behind the bar's back edge at its top, as the drawer is now."""

@@ -35,12 +35,12 @@ class Scene:
         self.env = env.env if hasattr(env, "env") and hasattr(env.env, "sim") else env
         self.sim = self.env.sim
         model = self.sim.model
-        self._model = model._model if hasattr(model, "_model") else model
-        parents = np.asarray(self._model.body_parentid)
+        self.mj_model = model._model if hasattr(model, "_model") else model  # the raw mujoco.MjModel
+        parents = np.asarray(self.mj_model.body_parentid)
         self._geoms: dict[str, np.ndarray] = {}
         for name, body in self.env.obj_body_id.items():
             sub = _subtree(parents, body)
-            geoms = np.flatnonzero(np.isin(np.asarray(self._model.geom_bodyid), sub))
+            geoms = np.flatnonzero(np.isin(np.asarray(self.mj_model.geom_bodyid), sub))
             self._geoms[name] = geoms
         self._grip_site = model.site_name2id("gripper0_grip_site")
 
@@ -75,13 +75,14 @@ class Scene:
         """World-frame box around the geoms of a body and its children."""
         geoms = self._geoms[name]
         if collision_only:
-            solid = geoms[np.asarray(self._model.geom_contype)[geoms] != 0]
+            solid = geoms[np.asarray(self.mj_model.geom_contype)[geoms] != 0]
             geoms = solid if len(solid) else geoms
-        return self._box_of(geoms)
+        return self.geom_box(geoms)
 
-    def _box_of(self, geoms: np.ndarray) -> Box:
+    def geom_box(self, geoms: np.ndarray) -> Box:
+        """The world-frame box around the geoms with these ids, as they are now."""
         corners = []
-        aabb = np.asarray(self._model.geom_aabb)[geoms]  # (n, 6): centre xyz, half sizes xyz, geom frame
+        aabb = np.asarray(self.mj_model.geom_aabb)[geoms]  # (n, 6): centre xyz, half sizes xyz, geom frame
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])  # (8, 3)
         for g, box in zip(geoms, aabb, strict=True):
             local = box[:3] + signs * box[3:]  # (8, 3)
@@ -95,9 +96,9 @@ class Scene:
         rot = self.body_rot(name)
         origin = self.body_pos(name)
         geoms = self._geoms[name]
-        solid = geoms[np.asarray(self._model.geom_contype)[geoms] != 0]
+        solid = geoms[np.asarray(self.mj_model.geom_contype)[geoms] != 0]
         geoms = solid if len(solid) else geoms
-        aabb = np.asarray(self._model.geom_aabb)[geoms]
+        aabb = np.asarray(self.mj_model.geom_aabb)[geoms]
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
         pts = []
         for g, box in zip(geoms, aabb, strict=True):
@@ -111,9 +112,9 @@ class Scene:
     def body_box(self, body_name: str) -> Box:
         """World-frame box around the collision geoms of one named MuJoCo body (e.g. a stove's knob)."""
         body = self.sim.model.body_name2id(body_name)
-        geoms = np.flatnonzero(np.asarray(self._model.geom_bodyid) == body)
-        solid = geoms[np.asarray(self._model.geom_contype)[geoms] != 0]
-        return self._box_of(solid if len(solid) else geoms)
+        geoms = np.flatnonzero(np.asarray(self.mj_model.geom_bodyid) == body)
+        solid = geoms[np.asarray(self.mj_model.geom_contype)[geoms] != 0]
+        return self.geom_box(solid if len(solid) else geoms)
 
     def joint_qpos(self, joint_name: str) -> float:
         """Position of a one-dof joint (a drawer's slide, a knob's hinge)."""
@@ -127,7 +128,7 @@ class Scene:
         """
         import mujoco
 
-        model, data = self._model, self.sim.data._data if hasattr(self.sim.data, "_data") else self.sim.data
+        model, data = self.mj_model, self.sim.data._data if hasattr(self.sim.data, "_data") else self.sim.data
         vec = np.asarray(end, dtype=np.float64) - np.asarray(start, dtype=np.float64)
         length = float(np.linalg.norm(vec))
         skip = self.env.obj_body_id[exclude] if exclude else -1
@@ -157,7 +158,7 @@ class Scene:
         restored, so the simulation goes on exactly as if nothing had been looked at."""
         import mujoco
 
-        model, data = self._model, self.sim.data._data if hasattr(self.sim.data, "_data") else self.sim.data
+        model, data = self.mj_model, self.sim.data._data if hasattr(self.sim.data, "_data") else self.sim.data
         addr = self.sim.model.get_joint_qpos_addr(joint_name)
         qpos, warm = np.array(data.qpos), np.array(data.qacc_warmstart)
         try:
