@@ -14,9 +14,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from slotvla.accounting import measure_step_flops
 from slotvla.actions import ActionCodec
+from slotvla.libero.proprio import PROPRIO_DIM, PROPRIO_MEANING, PROPRIO_RANGE
+from slotvla.libero.protocol import ACTION_MEANING
 from slotvla.model.config import ModelConfig
 from slotvla.model.slotvla import Perception, SlotVLA
+from slotvla.model.step import run_step
 
 
 @dataclass(frozen=True)
@@ -74,35 +78,13 @@ class Explanation:
 
 
 @dataclass(frozen=True)
-class StepResult:
+class BatchStepResult:
+    """What `SlotVLAPolicy.step` gives for a batch of episodes: one row of each per episode."""
+
     actions: np.ndarray  # (B, action_dim) float32 in env units
     states: list[EpisodeState]
     explanations: list[Explanation] | None
     language_tokens: list[int]
-
-
-@dataclass
-class StepOutput:
-    """Tensor-level result of one batched step (used by the policy and by FLOP accounting)."""
-
-    bins: torch.Tensor  # (B, 7) int64
-    perception: Perception
-
-
-def run_step(
-    model: SlotVLA,
-    images: torch.Tensor,
-    start_slots: torch.Tensor | None,
-    language: torch.Tensor,
-    language_valid: torch.Tensor,
-    proprio: torch.Tensor,
-) -> StepOutput:
-    """One policy step on tensors: images (B, n_cam, 3, H, W) in [0, 1], start slots (B, K, d) or None
-    for dense, language (B, M, d) with valid (B, M), proprio (B, P) -> greedy action bins."""
-    perception = model.perceive(images, start_slots, language, language_valid)
-    prefix, valid = model.decoder_prefix(perception, language, language_valid, proprio)
-    bins, _ = model.generate(prefix, valid)
-    return StepOutput(bins=bins, perception=perception)
 
 
 def _flush_denormal_early(device: str | torch.device, flush: bool) -> None:
@@ -133,10 +115,6 @@ class SlotVLAPolicy:
         self.compute_dtype = compute_dtype
         self.tokenizer = model.tokenizer
         self.codec = ActionCodec(self.cfg.action_q01, self.cfg.action_q99, self.cfg.action_bins)
-        from slotvla.accounting import measure_step_flops
-        from slotvla.libero.proprio import PROPRIO_DIM, PROPRIO_MEANING, PROPRIO_RANGE
-        from slotvla.libero.protocol import ACTION_MEANING
-
         with self._autocast():
             flops = measure_step_flops(model, self.device)
         self.spec = PolicySpec(
@@ -229,7 +207,7 @@ class SlotVLAPolicy:
     @torch.inference_mode()
     def step(
         self, states: list[EpisodeState], images: np.ndarray, proprio: np.ndarray, explain: bool = False
-    ) -> StepResult:
+    ) -> BatchStepResult:
         """Advance each episode by one step: images (B, n_cam, H, W, 3) uint8 upright, proprio (B, P)."""
         b = len(states)
         if b == 0:
@@ -263,7 +241,7 @@ class SlotVLAPolicy:
             for i, s in enumerate(states)
         ]
         explanations = self._explain(p) if explain and p.slots is not None else None
-        return StepResult(actions=actions, states=new_states, explanations=explanations, language_tokens=lengths)
+        return BatchStepResult(actions=actions, states=new_states, explanations=explanations, language_tokens=lengths)
 
     def _start_slots(self, states: list[EpisodeState]) -> torch.Tensor | None:
         """(B, K, d): carried slots where the episode has them (and carryover is on), else mu + sigma * noise."""

@@ -74,7 +74,7 @@ def _interleave(client, policy, obs, steps: int, encoding: str, stream: bool = F
 
 def _floor_pairs(policy, obs, steps: int, encoding: str, floor_call) -> list[FloorPair]:
     """The in-process / floor pairs of `interleaved_single`; `floor_call` is the floor's method."""
-    from slotvla_client.images import act_request
+    from slotvla_client.messages import act_request
 
     imgs, prop = obs[0]
     cams = list(policy.spec.cameras)
