@@ -366,3 +366,18 @@ def test_healthcheck_command_against_a_live_server(server):
 
     assert main(["--target", server.target]) == 0
     assert main(["--target", "127.0.0.1:1", "--timeout-s", "0.5"]) == 1
+
+
+def test_the_warm_up_times_one_thread_against_every_core_and_plans_each_batch_size(server):
+    """Without --torch-threads the server steps each batch size with the thread count it found faster."""
+    from slotvla_server.torch_threads import usable_cores
+
+    plan = server.server.batcher.thread_plan
+    cores = usable_cores()
+    if cores == 1:
+        assert (plan.lone, plan.batch) == (1, 1) and not plan.measured_ms
+        return
+    assert set(plan.measured_ms) == {"b1t1", f"b1t{cores}", "b8t1", f"b8t{cores}"}  # max_batch 8 here
+    assert plan.lone in (1, cores) and plan.batch in (1, cores)
+    faster_alone = plan.measured_ms[f"b1t{cores}"] <= 0.9 * plan.measured_ms["b1t1"]
+    assert plan.lone == (cores if faster_alone else 1)
