@@ -136,5 +136,5 @@ def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps
                              "visual_tokens_per_step": o["visual_tokens_per_step"]}
             out[name]["each_run_env_steps_per_s"] = rates[name]
     out["ratio"] = round(out["served"]["env_steps_per_s"] / out["zero"]["env_steps_per_s"], 3)
-    out["goal"] = 0.8
+    out["goal"] = 0.85
     return out
