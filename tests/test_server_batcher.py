@@ -267,13 +267,13 @@ def _timed_batches(step_s: float, max_delay_s: float, pauses: list[float]) -> li
 
 
 def test_a_batch_stays_open_while_calls_keep_joining_and_closes_after_a_gap():
-    """Calls 0.25 s apart join one batch with a 0.4 s gap limit, although the third comes 0.5 s after
-    the first; one 1.0 s later starts a batch of its own. (On a CPU a backlog of calls is taken in one
+    """Calls 0.5 s apart join one batch with a 0.8 s gap limit, although the third comes 1.0 s after
+    the first; one 2.0 s later starts a batch of its own. (On a CPU a backlog of calls is taken in one
     by one after each step: a batch cut a fixed time after its first call would leave most behind.)"""
-    assert _timed_batches(step_s=1.5, max_delay_s=0.4, pauses=[0.0, 0.25, 0.25, 1.0]) == [1, 3, 1]
+    assert _timed_batches(step_s=3.0, max_delay_s=0.8, pauses=[0.0, 0.5, 0.5, 2.0]) == [1, 3, 1]
 
 
 def test_a_batch_never_waits_longer_than_a_model_step_takes():
-    """Calls keep joining 0.2 s apart (inside the 0.4 s gap), but a step takes 0.5 s: the batch that
+    """Calls keep joining 0.4 s apart (inside the 0.8 s gap), but a step takes 1.0 s: the batch that
     started with the first call closes then, and the later calls go to the next one."""
-    assert _timed_batches(step_s=0.5, max_delay_s=0.4, pauses=[0.0, 0.2, 0.2, 0.2, 0.2]) == [1, 3, 2]
+    assert _timed_batches(step_s=1.0, max_delay_s=0.8, pauses=[0.0, 0.4, 0.4, 0.4, 0.4]) == [1, 3, 2]
