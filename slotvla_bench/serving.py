@@ -43,6 +43,7 @@ import numpy as np
 from slotvla_client import PolicyClient
 from slotvla_server.spawn import ServerStartError, Spawned, spawned, spawned_server
 
+from slotvla_bench.clients import run_clients
 from slotvla_bench.cpu_affinity import check_available, pinned
 from slotvla_bench.pairwise import interleaved_single, interleaved_summary
 from slotvla_bench.stats import p50, percentiles
@@ -139,32 +140,17 @@ def _grpc_round(
     client: PolicyClient, obs, steps: int, encoding: str, seed0: int, stream: bool = False
 ) -> tuple[float, list[CallRecord]]:
     """All episodes concurrently, one thread each -> (wall seconds, per-call records)."""
-    barrier = threading.Barrier(len(obs) + 1)
     records: list[list[CallRecord]] = [[] for _ in obs]
-    errors: list[BaseException] = []
 
-    def episode(i: int) -> None:
+    def episode(i: int, start: threading.Barrier) -> None:
         imgs, prop = obs[i]
-        try:
-            with open_episode(client, stream, seed0 + i) as ep:
-                barrier.wait()
-                for k in range(steps):
-                    r = ep.act(imgs[k % len(imgs)], prop[k % len(prop)], encoding=encoding)
-                    records[i].append(CallRecord(r.round_trip_ms, r.batch_size, r.queue_ms, r.inference_ms))
-        except BaseException as exc:
-            errors.append(exc)
-            barrier.abort()
+        with open_episode(client, stream, seed0 + i) as ep:
+            start.wait()
+            for k in range(steps):
+                r = ep.act(imgs[k % len(imgs)], prop[k % len(prop)], encoding=encoding)
+                records[i].append(CallRecord(r.round_trip_ms, r.batch_size, r.queue_ms, r.inference_ms))
 
-    threads = [threading.Thread(target=episode, args=(i,), daemon=True) for i in range(len(obs))]
-    for t in threads:
-        t.start()
-    barrier.wait()
-    t0 = time.perf_counter()
-    for t in threads:
-        t.join()
-    wall = time.perf_counter() - t0
-    if errors:
-        raise errors[0]
+    wall = run_clients(len(obs), episode)
     return wall, [r for per in records for r in per]
 
 

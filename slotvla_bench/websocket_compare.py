@@ -26,6 +26,8 @@ from slotvla_client import PolicyClient
 from slotvla_server.spawn import spawned, spawned_server
 from websockets.sync.client import connect
 
+from slotvla_bench.clients import run_clients
+
 INSTRUCTION = "put the black bowl on the plate"
 WARMUP_STEPS = 5
 
@@ -77,27 +79,8 @@ def _grpc_episode(client: PolicyClient, stream: bool, obs, steps: int, seed: int
 def _load(episode, clients: int, *args) -> dict:
     """`clients` threads each run `episode(obs_i, *args, seed, barrier, latencies)` -> calls/s and p50."""
     *head, obs, steps = args
-    start = threading.Barrier(clients + 1)
     lats: list[list[float]] = [[] for _ in range(clients)]
-    errors: list[BaseException] = []
-
-    def one(i: int) -> None:
-        try:
-            episode(*head, obs[i], steps, i, start, lats[i])
-        except BaseException as exc:
-            errors.append(exc)
-            start.abort()
-
-    threads = [threading.Thread(target=one, args=(i,), daemon=True) for i in range(clients)]
-    for t in threads:
-        t.start()
-    start.wait()
-    t0 = time.perf_counter()
-    for t in threads:
-        t.join()
-    wall = time.perf_counter() - t0
-    if errors:
-        raise errors[0]
+    wall = run_clients(clients, lambda i, start: episode(*head, obs[i], steps, i, start, lats[i]))
     every = [x for per in lats for x in per]
     return {"calls_per_s": round(len(every) / wall, 1), "latency_ms_p50": round(statistics.median(every), 2)}
 
