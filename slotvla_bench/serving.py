@@ -357,7 +357,7 @@ class PlannedPolicy:
 def _inprocess_policy(cfg: BenchConfig, info, log) -> PlannedPolicy:
     """The checkpoint loaded in this process, with `--torch-threads` or, as the server does without
     it, a thread plan timed on warm steps at batch 1 and the server's max_batch."""
-    from slotvla_server.torch_threads import ThreadPlan, measure_thread_plan, usable_cores
+    from slotvla_server.torch_threads import ThreadPlan, measure_thread_plan, usable_cores, zero_input_step
 
     from slotvla.policy import SlotVLAPolicy
 
@@ -367,11 +367,7 @@ def _inprocess_policy(cfg: BenchConfig, info, log) -> PlannedPolicy:
     if cfg.torch_threads:
         plan = ThreadPlan.fixed(cfg.torch_threads)
     else:
-        spec, state = policy.spec, policy.new_episode(INSTRUCTION, 0)
-
-        def step(rows: int) -> None:
-            images = np.zeros((rows, len(spec.cameras), spec.image_size, spec.image_size, 3), np.uint8)
-            policy.step([state] * rows, images, np.zeros((rows, spec.proprio_dim), np.float32))
+        step = zero_input_step(policy, policy.new_episode(INSTRUCTION, 0))
 
         for rows in sorted({1, int(info.max_batch)}):
             step(rows)  # warm, as the server is before it times

@@ -26,7 +26,7 @@ from .reflection import enable_reflection
 from .service import PolicyServicer, model_info
 from .sessions import SessionStore
 from .settings import ServerSettings
-from .torch_threads import measure_thread_plan, usable_cores
+from .torch_threads import measure_thread_plan, usable_cores, zero_input_step
 
 log = logging.getLogger("slotvla_server")
 
@@ -149,11 +149,7 @@ class PolicyServer:
             for _ in range(2):
                 await self.batcher.run(self.policy.step, [state] * batch, images, proprio)
         if self.settings.torch_threads is None and self.settings.device == "cpu":
-            # One warm model step of `rows` rows, for timing thread counts (slotvla_server.torch_threads).
-            def step(rows: int) -> None:
-                images = np.zeros((rows, len(spec.cameras), spec.image_size, spec.image_size, 3), np.uint8)
-                self.policy.step([state] * rows, images, np.zeros((rows, spec.proprio_dim), np.float32))
-
+            step = zero_input_step(self.policy, state)  # timed at 1 and max_batch rows (torch_threads)
             plan = await self.batcher.run(measure_thread_plan, step, usable_cores(), self.settings.max_batch)
             self.batcher.thread_plan = plan
             log.info("torch threads: %s", plan.describe())

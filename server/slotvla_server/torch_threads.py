@@ -101,6 +101,20 @@ class ThreadPlan:
         return f"{self.lone} for a lone step, {self.batch} for a batch" + (f" (measured: {timings})" if timings else "")
 
 
+def zero_input_step(policy, state) -> Callable[[int], None]:
+    """`step(rows)`: one model step of `rows` copies of `state` on all-zero images and proprio, for
+    `measure_thread_plan` to time."""
+    import numpy as np
+
+    spec = policy.spec
+
+    def step(rows: int) -> None:
+        images = np.zeros((rows, len(spec.cameras), spec.image_size, spec.image_size, 3), np.uint8)
+        policy.step([state] * rows, images, np.zeros((rows, spec.proprio_dim), np.float32))
+
+    return step
+
+
 def measure_thread_plan(step: Callable[[int], None], cores: int, max_batch: int, repeats: int = 3) -> ThreadPlan:
     """Time `step(rows)` (one warm model step of `rows` rows) with 1 and `cores` threads, interleaved,
     at batch 1 and `max_batch`; per size, keep `cores` only if at least MORE_THREADS_MIN_GAIN faster."""
