@@ -49,6 +49,11 @@ class PolicySpec:
     compute_dtype: str = "float32"  # "bfloat16" where the towers and the LM run in bf16 (GPU)
     # (low, high) of each proprio entry in its units; a value outside is refused (empty: no check)
     proprio_range: tuple[tuple[float, float], ...] = ()
+    # K slots per frame, whether the filter picks N_S of them, whether slots carry over between steps
+    # (what the paper's ablations change); 0 / False / False for dense
+    num_slots: int = 0
+    slot_filter: bool = False
+    slot_carryover: bool = False
 
 
 @dataclass(frozen=True)
@@ -138,6 +143,9 @@ class SlotVLAPolicy:
             checkpoint_digest=digest,
             bases=tuple((role, e["path"], e["digest"]) for role, e in sorted((self.cfg.bases or {}).items())),
             compute_dtype=str(compute_dtype).removeprefix("torch."),
+            num_slots=0 if self.cfg.variant == "dense" else self.cfg.num_slots,
+            slot_filter=self.cfg.variant != "dense" and self.cfg.use_filter,
+            slot_carryover=self.cfg.variant != "dense" and self.cfg.carryover,
         )
 
     def _autocast(self):

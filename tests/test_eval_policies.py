@@ -50,3 +50,28 @@ def test_a_retried_job_ends_the_episode_its_killed_worker_left_open(server):
         assert len(server.server.store) == 0
     finally:
         driver.close()
+
+
+def test_the_summarys_policy_block_records_the_ablation_settings_the_server_reports(tmp_path):
+    """`eval-table --layout ablations` tells runs apart by these fields, so they come from ModelInfo."""
+    from slotvla_eval.worker import policy_summary
+
+    from slotvla.cli import main
+    from slotvla.policy import SlotVLAPolicy
+
+    settings = ServerSettings(host="127.0.0.1", port=0, metrics_port=-1, warmup=False)
+    flags = {"default": [], "ablated": ["--slots", "16", "--relation-queries", "16", "--no-filter", "--no-carryover"]}
+    blocks = {}
+    for name, extra in flags.items():
+        out = tmp_path / name
+        assert main(["init", "--variant", "orc", "--preset", "tiny", *extra, "--out", str(out)]) == 0
+        with ServerThread(SlotVLAPolicy.from_checkpoint(out), settings) as srv:
+            driver = ServedDriver(PolicyConfig(kind="served", target=srv.target, deadline_s=20.0))
+            try:
+                blocks[name] = policy_summary(driver)
+            finally:
+                driver.close()
+    d, a = blocks["default"], blocks["ablated"]
+    assert (d["slots"], d["slot_filter"], d["slot_carryover"], d["object_tokens"]) == (24, True, True, 4)
+    assert (a["slots"], a["slot_filter"], a["slot_carryover"], a["object_tokens"]) == (16, False, False, 16)
+    assert a["relation_tokens"] == 16 and a["visual_tokens_per_step"] == 32

@@ -92,6 +92,7 @@ def test_model_info_describes_the_policy(client, policy):
     assert info.visual_tokens_per_step == spec.visual_tokens_per_step
     assert info.gflops_per_step == pytest.approx(spec.gflops_per_step)
     assert info.checkpoint_digest.startswith("sha256:") and info.max_batch == 8
+    assert (info.slots, info.slot_filter, info.slot_carryover) == (24, True, True)  # the tiny preset's
 
 
 def test_actions_match_the_policy_in_process(client, policy):

@@ -70,8 +70,10 @@ def policy_summary(driver: PolicyDriver) -> dict:
                            "image_size": driver.image_size}
     info = getattr(driver, "info", None)
     if info is not None:
+        # slots, slot_filter and slot_carryover tell the paper's ablations apart (`eval-table --layout ablations`)
         for name in ("variant", "visual_tokens_per_step", "gflops_per_step", "gmacs_per_step", "params",
-                     "checkpoint_digest", "preset"):
+                     "checkpoint_digest", "preset", "object_tokens", "relation_tokens", "slots", "slot_filter",
+                     "slot_carryover"):
             if hasattr(info, name):
                 value = getattr(info, name)
                 out[name] = value if isinstance(value, str | int | float) else str(value)

@@ -67,6 +67,9 @@ def model_info(spec, *, max_batch: int, max_episodes: int, max_message_bytes: in
         device=device,
         bases=[pb.BaseModel(role=r, path=p, digest=d) for r, p, d in getattr(spec, "bases", ())],
         compute_dtype=getattr(spec, "compute_dtype", "float32"),
+        slots=getattr(spec, "num_slots", 0),
+        slot_filter=getattr(spec, "slot_filter", False),
+        slot_carryover=getattr(spec, "slot_carryover", False),
     )
 
 

@@ -150,7 +150,7 @@ class GetModelInfoRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("variant", "preset", "cameras", "image_size", "proprio_dim", "proprio_meaning", "action_dim", "action_meaning", "object_tokens", "relation_tokens", "dense_tokens", "language_tokens_max", "visual_tokens_per_step", "gmacs_per_step", "gflops_per_step", "params", "checkpoint_digest", "max_batch", "max_episodes", "max_message_bytes", "idle_ttl_s", "device", "bases", "compute_dtype")
+    __slots__ = ("variant", "preset", "cameras", "image_size", "proprio_dim", "proprio_meaning", "action_dim", "action_meaning", "object_tokens", "relation_tokens", "dense_tokens", "language_tokens_max", "visual_tokens_per_step", "gmacs_per_step", "gflops_per_step", "params", "checkpoint_digest", "max_batch", "max_episodes", "max_message_bytes", "idle_ttl_s", "device", "bases", "compute_dtype", "slots", "slot_filter", "slot_carryover")
     VARIANT_FIELD_NUMBER: _ClassVar[int]
     PRESET_FIELD_NUMBER: _ClassVar[int]
     CAMERAS_FIELD_NUMBER: _ClassVar[int]
@@ -175,6 +175,9 @@ class ModelInfo(_message.Message):
     DEVICE_FIELD_NUMBER: _ClassVar[int]
     BASES_FIELD_NUMBER: _ClassVar[int]
     COMPUTE_DTYPE_FIELD_NUMBER: _ClassVar[int]
+    SLOTS_FIELD_NUMBER: _ClassVar[int]
+    SLOT_FILTER_FIELD_NUMBER: _ClassVar[int]
+    SLOT_CARRYOVER_FIELD_NUMBER: _ClassVar[int]
     variant: str
     preset: str
     cameras: _containers.RepeatedScalarFieldContainer[str]
@@ -199,7 +202,10 @@ class ModelInfo(_message.Message):
     device: str
     bases: _containers.RepeatedCompositeFieldContainer[BaseModel]
     compute_dtype: str
-    def __init__(self, variant: _Optional[str] = ..., preset: _Optional[str] = ..., cameras: _Optional[_Iterable[str]] = ..., image_size: _Optional[int] = ..., proprio_dim: _Optional[int] = ..., proprio_meaning: _Optional[str] = ..., action_dim: _Optional[int] = ..., action_meaning: _Optional[str] = ..., object_tokens: _Optional[int] = ..., relation_tokens: _Optional[int] = ..., dense_tokens: _Optional[int] = ..., language_tokens_max: _Optional[int] = ..., visual_tokens_per_step: _Optional[int] = ..., gmacs_per_step: _Optional[float] = ..., gflops_per_step: _Optional[float] = ..., params: _Optional[int] = ..., checkpoint_digest: _Optional[str] = ..., max_batch: _Optional[int] = ..., max_episodes: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., idle_ttl_s: _Optional[float] = ..., device: _Optional[str] = ..., bases: _Optional[_Iterable[_Union[BaseModel, _Mapping]]] = ..., compute_dtype: _Optional[str] = ...) -> None: ...
+    slots: int
+    slot_filter: bool
+    slot_carryover: bool
+    def __init__(self, variant: _Optional[str] = ..., preset: _Optional[str] = ..., cameras: _Optional[_Iterable[str]] = ..., image_size: _Optional[int] = ..., proprio_dim: _Optional[int] = ..., proprio_meaning: _Optional[str] = ..., action_dim: _Optional[int] = ..., action_meaning: _Optional[str] = ..., object_tokens: _Optional[int] = ..., relation_tokens: _Optional[int] = ..., dense_tokens: _Optional[int] = ..., language_tokens_max: _Optional[int] = ..., visual_tokens_per_step: _Optional[int] = ..., gmacs_per_step: _Optional[float] = ..., gflops_per_step: _Optional[float] = ..., params: _Optional[int] = ..., checkpoint_digest: _Optional[str] = ..., max_batch: _Optional[int] = ..., max_episodes: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., idle_ttl_s: _Optional[float] = ..., device: _Optional[str] = ..., bases: _Optional[_Iterable[_Union[BaseModel, _Mapping]]] = ..., compute_dtype: _Optional[str] = ..., slots: _Optional[int] = ..., slot_filter: _Optional[bool] = ..., slot_carryover: _Optional[bool] = ...) -> None: ...
 
 class BaseModel(_message.Message):
     __slots__ = ("role", "path", "digest")
