@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 from slotvla_eval.jobs import error_record, plan_jobs
@@ -238,3 +239,141 @@ def test_a_dead_workers_record_keeps_the_steps_it_reported():
     assert crashed["error"].startswith("worker crashed") and not final_flag
     assert (crashed["steps"], crashed["env_steps"]) == (7, 17)
     assert final and retried["error"] is None and retried["attempt"] == 1
+
+
+# The L-Goal ablation runs the tables expect, by what each changes in the main run: name -> (variant,
+# slots, filter on, kept, carryover on). The folders are named run0..run7 in another order, so a test
+# that passes shows the tables read the settings each summary records, never the folder names.
+_ABLATED = {
+    "oc-main": ("oc", 16, True, 4, True), "orc-main": ("orc", 16, True, 4, True),
+    "oc-nofilter": ("oc", 16, False, 4, True), "orc-nofilter": ("orc", 16, False, 4, True),
+    "oc-kept8": ("oc", 16, True, 8, True), "orc-kept8": ("orc", 16, True, 8, True),
+    "oc-nocarry": ("oc", 16, True, 4, False), "orc-nocarry": ("orc", 16, True, 4, False),
+}
+
+
+def _ablation_run(name, successes: int, gmacs: float, slots=None, kept=None, flt=None, carry=None, facts=True):
+    """A served run's summary of 2 tasks x 4 trials, `successes` of them won (task a first)."""
+    variant, s0, f0, k0, c0 = _ABLATED[name]
+    slots, kept = slots or s0, kept or k0
+    flt, carry = f0 if flt is None else flt, c0 if carry is None else carry
+    objects = kept if flt else slots
+    relations = 16 if variant == "orc" else 0
+    keys = [(t, i) for t in ("a", "b") for i in range(4)]
+    recs = [_record(t, i, n < successes) | {"visual_tokens_per_step": float(objects + relations)}
+            for n, (t, i) in enumerate(keys)]
+    policy = {"label": name, "variant": variant, "preset": "tiny", "gmacs_per_step": gmacs,
+              "checkpoint_digest": f"sha256:{name}"}
+    if facts:
+        policy |= {"slots": slots, "object_tokens": objects, "relation_tokens": relations, "slot_filter": flt,
+                   "slot_carryover": carry}
+    tasks = [{"task_num": 1, "task": "a", "instruction": "do a"}, {"task_num": 2, "task": "b", "instruction": "do b"}]
+    return build_summary("libero_goal", tasks, recs, [{"eval_s": 10.0, "env_steps": 230}], policy, planned=8)
+
+
+def _write_runs(tmp_path, runs: dict[str, dict]) -> dict[str, str]:
+    """Each summary in a folder run0, run1... (in reverse order of the names); {name: folder}."""
+    folders = {}
+    for i, name in enumerate(reversed(list(runs))):
+        folder = tmp_path / f"run{i}"
+        folder.mkdir()
+        (folder / "summary.json").write_text(json.dumps(runs[name]))
+        folders[name] = str(folder)
+    return folders
+
+
+def _tables(text: str) -> dict[str, list[list[str]]]:
+    """{section title: rows of cells} of printed Markdown tables."""
+    out, title = {}, None
+    for line in text.splitlines():
+        if line.startswith("## "):
+            title = line[3:].rsplit(" (", 1)[0]  # less the suite
+            out[title] = []
+        elif line.startswith("| ") and not line.startswith("|---"):
+            out[title].append([c.strip() for c in line.strip("|").split("|")][1:])
+    return out
+
+
+def test_ablation_tables_place_each_run_by_the_model_settings_its_summary_records(tmp_path, capsys):
+    from slotvla_eval.paper_table import ABLATION_TABLES
+
+    from slotvla.cli import main
+
+    runs = {name: _ablation_run(name, successes=i + 1, gmacs=0.1 + i / 100) for i, name in enumerate(_ABLATED)}
+    folders = _write_runs(tmp_path, runs)
+    assert main(["eval-table", "--layout", "ablations", *folders.values()]) == 0
+    tables = _tables(capsys.readouterr().out)
+    assert list(tables) == [t.title for t in ABLATION_TABLES.values()]
+    # the runs each column must show: "with" and "4 tokens" are the main runs; 16 tokens on 16 slots is
+    # the no-filter run (a filter keeping 16 of 16 would pass the same slots)
+    columns = {"filter": ["oc-nofilter", "oc-main", "orc-nofilter", "orc-main"],
+               "tokens": ["oc-main", "oc-kept8", "oc-nofilter", "orc-main", "orc-kept8", "orc-nofilter"],
+               "temporal": ["oc-nocarry", "oc-main", "orc-nocarry", "orc-main"]}
+    for table in ABLATION_TABLES.values():
+        rows, names = tables[table.title], columns[table.key]
+        n = len(names)
+        paper = [st.paper[v] for v in ("oc", "orc") for st in table.settings]
+        assert rows[0][:n] == [f"{runs[m]['policy']['variant'].upper()} {st.name} (ours)"
+                               for m, st in zip(names, list(table.settings) * 2, strict=True)]
+        assert rows[0][n:] == [h.replace("(ours)", "(paper)") for h in rows[0][:n]]
+        assert rows[1][:n] == [f"{runs[m]['overall']['success_rate']:.2f}" for m in names]
+        assert rows[1][n:] == [f"{c.average:.2f}" for c in paper]
+        tokens = [runs[m]["policy"]["object_tokens"] + runs[m]["policy"]["relation_tokens"] for m in names]
+        assert rows[2][:n] == [str(t) for t in tokens]
+        assert rows[3][:n] == [f"{runs[m]['policy']['gmacs_per_step']:.3g}" for m in names]
+        assert rows[5][:n] == [f"{runs[m]['per_task']['b']['success_rate']:.2f}" for m in names]
+    # task 2 of the paper is printed where the paper gives per-task figures, "-" where it does not
+    assert tables["Task-aware slot filtering"][5][4:] == ["1.00", "0.50", "0.40", "0.75"]
+    assert tables[ABLATION_TABLES["temporal"].title][5][4:] == ["-", "0.50", "-", "0.75"]
+    # one table alone needs only its own runs
+    del folders["oc-kept8"], folders["orc-kept8"]
+    assert main(["eval-table", "--layout", "temporal", *folders.values()]) == 0
+    assert list(_tables(capsys.readouterr().out)) == [ABLATION_TABLES["temporal"].title]
+    assert main(["eval-table", "--layout", "ablations", *folders.values()]) == 2
+    err = capsys.readouterr().err
+    assert "column OC 8 tokens: no OC run passing 8 object tokens" in err
+
+
+def test_the_papers_ablation_figures_are_those_of_its_tables():
+    from slotvla_eval.paper_table import ABLATION_TABLES
+
+    averages = {k: {v: [st.paper[v].average for st in t.settings] for v in ("oc", "orc")}
+                for k, t in ABLATION_TABLES.items()}
+    assert averages == {"filter": {"oc": [0.77, 0.77], "orc": [0.72, 0.86]},
+                        "tokens": {"oc": [0.77, 0.65, 0.77], "orc": [0.86, 0.74, 0.72]},
+                        "temporal": {"oc": [0.38, 0.77], "orc": [0.40, 0.86]}}
+    for st in ABLATION_TABLES["filter"].settings:  # per-task figures agree with their printed average
+        for cell in st.paper.values():
+            assert sum(cell.tasks) / len(cell.tasks) == pytest.approx(cell.average, abs=0.02)
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"oc-kept16": ("oc-kept8", {"kept": 16})}, r"column OC 16 tokens: .*run\d and .*run\d both fit"),
+    ({"orc-main2": ("orc-main", {})}, r"both the ORC run with the filter on keeping 4"),
+    ({"orc-x": ("orc-nocarry", {"flt": False})}, r"run\d: ORC with 16 slots, filter off, carryover off fits no"),
+    ({"oc-main": ("oc-main", {"slots": 24})}, r"run\d: slots 16, expected the 24 of the main OC run"),
+    ({"oc-nofilter": ("oc-nofilter", {"facts": False})}, r"run\d/summary.json: its policy block records no slots"),
+])
+def test_ablation_tables_refuse_a_missing_duplicated_or_unplaceable_run(tmp_path, capsys, change, message):
+    from slotvla.cli import main
+
+    runs = {name: _ablation_run(name, successes=4, gmacs=0.1) for name in _ABLATED}
+    for name, (like, kw) in change.items():
+        runs[name] = _ablation_run(like, successes=4, gmacs=0.1, **kw)
+    folders = _write_runs(tmp_path, runs)
+    assert main(["eval-table", "--layout", "ablations", *folders.values()]) == 2
+    assert re.search(message, capsys.readouterr().err)
+
+
+def test_ablation_tables_refuse_dense_other_suites_and_a_folder_given_twice():
+    from slotvla_eval.paper_table import ablation_tables_markdown
+
+    main_oc = _ablation_run("oc-main", 4, 0.1)
+    with pytest.raises(ValueError, match="x: policy variant 'dense', expected a served checkpoint of variant oc"):
+        ablation_tables_markdown([("x", main_oc | {"policy": main_oc["policy"] | {"variant": "dense"}})])
+    with pytest.raises(ValueError, match="x: suite 'libero_object', expected libero_goal"):
+        ablation_tables_markdown([("x", main_oc | {"suite": "libero_object"})])
+    with pytest.raises(ValueError, match="x given twice"):
+        ablation_tables_markdown([("x", main_oc), ("x", main_oc)])
+    with pytest.raises(ValueError, match="no ORC run with the filter on"):
+        ablation_tables_markdown([("x", main_oc)])
