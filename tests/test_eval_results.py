@@ -252,14 +252,17 @@ _ABLATED = {
 }
 
 
-def _ablation_run(name, successes: int, gmacs: float, slots=None, kept=None, flt=None, carry=None, facts=True):
-    """A served run's summary of 2 tasks x 4 trials, `successes` of them won (task a first)."""
+def _ablation_run(name, successes: int, gmacs: float, slots=None, kept=None, flt=None, carry=None, facts=True,
+                  n_tasks=2, trials=4, eval_s=10.0):
+    """A served run's summary of `n_tasks` tasks (a, b, ...) x `trials` trials, its first `successes`
+    episodes won (task a first), evaluated in `eval_s` seconds."""
     variant, s0, f0, k0, c0 = _ABLATED[name]
     slots, kept = slots or s0, kept or k0
     flt, carry = f0 if flt is None else flt, c0 if carry is None else carry
     objects = kept if flt else slots
     relations = 16 if variant == "orc" else 0
-    keys = [(t, i) for t in ("a", "b") for i in range(4)]
+    names = [chr(ord("a") + n) for n in range(n_tasks)]
+    keys = [(t, i) for t in names for i in range(trials)]
     recs = [_record(t, i, n < successes) | {"visual_tokens_per_step": float(objects + relations)}
             for n, (t, i) in enumerate(keys)]
     policy = {"label": name, "variant": variant, "preset": "tiny", "gmacs_per_step": gmacs,
@@ -267,8 +270,9 @@ def _ablation_run(name, successes: int, gmacs: float, slots=None, kept=None, flt
     if facts:
         policy |= {"slots": slots, "object_tokens": objects, "relation_tokens": relations, "slot_filter": flt,
                    "slot_carryover": carry}
-    tasks = [{"task_num": 1, "task": "a", "instruction": "do a"}, {"task_num": 2, "task": "b", "instruction": "do b"}]
-    return build_summary("libero_goal", tasks, recs, [{"eval_s": 10.0, "env_steps": 230}], policy, planned=8)
+    tasks = [{"task_num": n + 1, "task": t, "instruction": f"do {t}"} for n, t in enumerate(names)]
+    return build_summary("libero_goal", tasks, recs, [{"eval_s": eval_s, "env_steps": 230}], policy,
+                         planned=len(keys))
 
 
 def _write_runs(tmp_path, runs: dict[str, dict]) -> dict[str, str]:

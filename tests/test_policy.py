@@ -69,6 +69,23 @@ def test_filter_off_passes_every_slot():
     np.testing.assert_array_equal(exp.explanations[0].kept, np.arange(policy.cfg.num_slots))
 
 
+
+def test_a_filter_keeping_every_slot_acts_as_the_filter_off():
+    """Why pipelines/ablations.sh trains one model for "filter off" and "16 of 16 tokens" on L-Goal."""
+    kept_all = make_policy("orc", num_slots=16, num_relation_queries=16, kept_slots=16)
+    off = SlotVLAPolicy.from_model(SlotVLA(kept_all.cfg.replace(use_filter=False)))
+    off.model.load_state_dict(kept_all.model.state_dict())
+    images, proprio = frames(2)
+    pair = (kept_all, off)
+    states = [[p.new_episode("put the bowl on the stove", seed=1)] for p in pair]
+    for t in range(2):  # the second step starts from carried slots
+        obs = (images[t : t + 1], proprio[t : t + 1])
+        a, b = (p.step(s, *obs, explain=True) for p, s in zip(pair, states, strict=True))
+        np.testing.assert_array_equal(a.explanations[0].kept, np.arange(16))
+        np.testing.assert_array_equal(a.explanations[0].kept, b.explanations[0].kept)
+        np.testing.assert_array_equal(a.actions, b.actions)
+        states = [a.states, b.states]
+
 @pytest.mark.parametrize("variant", ["orc", "oc", "dense"])
 def test_batch_at_different_steps_matches_each_alone(variant):
     policy = make_policy(variant)
