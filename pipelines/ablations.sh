@@ -1,0 +1,195 @@
+#!/usr/bin/env bash
+# The paper's L-Goal ablations at CPU scale (docs/ablations.md): slot filter off, 8 object tokens and
+# slot carryover off, each for ORC and OC, trained on the main table's L-Goal data with its budget,
+# served and evaluated with 20 trials per task, then the three tables beside the paper's.
+#
+#   bash pipelines/ablations.sh [train|eval|table|cost|all]     (default: all)
+#
+# Run pipelines/main_table.sh (at least `SUITES=libero_goal ... data train eval`) first: the "with"
+# and "4 tokens" columns are its L-Goal ORC and OC, and every ablation reads its data, its stage 1
+# and its budget (steps, batch, window, lr are read from the main checkpoints' training.json, so they
+# cannot drift from it). Every step resumes where it stopped and finished steps are skipped, so the
+# script may be killed at any point (`timeout 2h bash pipelines/ablations.sh`) and run again.
+#
+# Which ablations retrain stage 1:
+#   kept 8      no: stage 1 supervises all 16 slots and its loss never reads which of them the filter
+#               keeps, so its weights do not depend on the kept count; stage 2 starts from the main s1.
+#   filter off  no: every one of the 16 slots then reaches the decoder, and stage 1 already supervises
+#               every slot (boxes, masks, objectness, tracking) whatever the filter keeps; a stage 1 run
+#               with the filter off computes the same loss, so it would repeat the main s1. Its
+#               relevance head is still trained and goes unused. The same model fills the 16-token
+#               column: the filter keeping 16 of 16 slots passes the same slots in the same order.
+#   carryover   yes: with carryover off each frame's slots start again from noise, in stage 1 as when
+#     off       serving, so slot attention and the tracking loss learn slots that never see the
+#               previous frame; the main s1 learned to refine carried slots. s1-nocarry is trained on
+#               the same data with the same stage-1 budget, then ORC and OC on it.
+# Each ablated checkpoint's card says which stage 1 it was built on and why (card_note below).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+WHAT=${1:-all}
+DATA=${DATA:-data/main_table}          # as pipelines/main_table.sh: demos/ and libero_plus/
+RUNS=${RUNS:-runs/main_table}          # as pipelines/main_table.sh: its libero_goal/ holds s1, orc, oc
+SUITE=libero_goal                      # the paper's ablations are on L-Goal only
+MAIN=$RUNS/$SUITE
+ABL=${ABL:-$MAIN/ablations}            # ablated checkpoints and their evaluation folders
+TRIALS=${TRIALS:-20}
+WORKERS=${WORKERS:-2}
+ABLATIONS="nofilter kept8 nocarry"
+export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl} LP_NUM_THREADS=1 HF_HUB_OFFLINE=1
+
+# Has the last run of this stage in checkpoint $1 reached its planned steps? (as main_table.sh)
+finished() {
+  python3 - "$1" "$2" <<'PY'
+import json, sys
+from pathlib import Path
+path = Path(sys.argv[1]) / "training.json"
+runs = json.loads(path.read_text()) if path.is_file() else []
+runs = [r for r in (runs if isinstance(runs, list) else runs.get("runs", [])) if r.get("stage") == int(sys.argv[2])]
+sys.exit(0 if runs and runs[-1].get("finished") else 1)
+PY
+}
+
+# "steps batch window lr" of stage $2's last finished run in checkpoint $1: the main table's budget.
+budget() {
+  python3 - "$1" "$2" <<'PY'
+import json, sys
+from pathlib import Path
+path = Path(sys.argv[1]) / "training.json"
+runs = json.loads(path.read_text())["runs"] if path.is_file() else []
+done = [r for r in runs if r.get("stage") == int(sys.argv[2]) and r.get("finished")]
+if not done:
+    sys.exit(f"{path}: no finished stage-{sys.argv[2]} run; train the main table's L-Goal models first "
+             "(SUITES=libero_goal bash pipelines/main_table.sh train)")
+r = done[-1]
+print(r["steps"], r["batch_size"], r["window"], r["lr"])
+PY
+}
+
+# "slots relation_queries" of the main stage 1's config.json (16 and 16 on L-Goal).
+shape() {
+  python3 -c 'import json, sys; c = json.load(open(sys.argv[1] + "/config.json")); print(c["num_slots"], c["num_relation_queries"])' "$1"
+}
+
+# Write, once, which stage 1 checkpoint $1 was built on and why into its card, after the line that
+# re-rendering keeps (slotvla.train.card.EVAL_MARKER).
+card_note() {
+  python3 - "$1" "$2" <<'PY'
+import sys
+from pathlib import Path
+card, note = Path(sys.argv[1]) / "README.md", sys.argv[2]
+marker = "<!-- evaluation: kept when the card is re-rendered -->"
+text = card.read_text()
+head = "## Stage 1 of this ablation"
+if head not in text:
+    if marker not in text:
+        sys.exit(f"{card}: no line {marker!r}; expected a card written by `slotvla train`")
+    card.write_text(text.replace(marker, f"{marker}\n\n{head}\n\n{note}\n", 1))
+PY
+}
+
+# Has folder $1 an evaluation of every task with $TRIALS trials (summary.json complete)?
+evaluated() {
+  python3 - "$1" "$TRIALS" <<'PY'
+import json, sys
+from pathlib import Path
+path = Path(sys.argv[1]) / "summary.json"
+s = json.loads(path.read_text()) if path.is_file() else {}
+ok = s.get("complete") and all(t["episodes"] >= int(sys.argv[2]) for t in s.get("per_task", {}).values())
+sys.exit(0 if ok and len(s["per_task"]) == 10 else 1)
+PY
+}
+
+flags_of() {  # the model flags that make ablation $1
+  case $1 in
+    nofilter) echo --no-filter ;;
+    kept8) echo --kept-slots 8 ;;
+    nocarry) echo ;;  # carried by its own stage 1's config
+  esac
+}
+
+stage1_note() {
+  case $1 in
+    nofilter) echo "Not retrained: built on the main table's L-Goal stage 1 (\`$MAIN/s1\`). With the filter off all of its slots reach the decoder, and stage 1 already supervises every slot (boxes, masks, objectness, tracking) whatever the filter keeps: its loss never reads the filter's choice, so a stage 1 run with the filter off would compute the same weights. The filter's relevance head is trained there and unused here." ;;
+    kept8) echo "Not retrained: built on the main table's L-Goal stage 1 (\`$MAIN/s1\`). Stage 1 supervises all slots and its loss never reads which of them the filter keeps, so its weights do not depend on the kept count." ;;
+    nocarry) echo "Retrained with carryover off (\`$ABL/s1-nocarry\`, the main stage 1's data and budget): without carryover each frame's slots start again from noise, in stage 1 as when serving, so slot attention and the tracking loss learn slots that never see the previous frame, where the main stage 1 learned to refine carried slots." ;;
+  esac
+}
+
+train() {
+  local s1 s2 main_shape s1_steps s1_batch s1_window s1_lr s2_steps s2_batch s2_window s2_lr slots queries
+  s1=$(budget "$MAIN/s1" 1)  # a failure here stops the script (set -e), where `read < <(...)` would not
+  s2=$(budget "$MAIN/orc" 2)
+  main_shape=$(shape "$MAIN/s1")
+  read -r s1_steps s1_batch s1_window s1_lr <<< "$s1"
+  read -r s2_steps s2_batch s2_window s2_lr <<< "$s2"
+  read -r slots queries <<< "$main_shape"
+  local data=(--data "$DATA/libero_plus" --suites "$SUITE")
+  finished "$ABL/s1-nocarry" 1 || slotvla train --stage 1 "${data[@]}" --batch-size "$s1_batch" --window "$s1_window" \
+    --variant orc --slots "$slots" --relation-queries "$queries" --kept-slots 4 --no-carryover \
+    --steps "$s1_steps" --lr "$s1_lr" --out "$ABL/s1-nocarry"
+  for ablation in $ABLATIONS; do
+    local init=$MAIN/s1
+    [ "$ablation" = nocarry ] && init=$ABL/s1-nocarry
+    local common=("${data[@]}" --batch-size "$s2_batch" --window "$s2_window" --init "$init" --steps "$s2_steps" --lr "$s2_lr")
+    # shellcheck disable=SC2046  # flags_of prints zero to two words
+    finished "$ABL/orc-$ablation" 2 || slotvla train --stage 2 "${common[@]}" $(flags_of "$ablation") \
+      --out "$ABL/orc-$ablation"
+    # shellcheck disable=SC2046
+    finished "$ABL/oc-$ablation" 2 || slotvla train --stage 2 "${common[@]}" --as-variant oc $(flags_of "$ablation") \
+      --out "$ABL/oc-$ablation"
+    card_note "$ABL/orc-$ablation" "$(stage1_note "$ablation")"
+    card_note "$ABL/oc-$ablation" "$(stage1_note "$ablation")"
+  done
+}
+
+evaluate() {
+  for ablation in $ABLATIONS; do
+    for variant in orc oc; do
+      evaluated "$ABL/eval-$variant-$ablation" || python3 -m slotvla_eval.main_job \
+        --checkpoint "$ABL/$variant-$ablation" --suite "$SUITE" --trials "$TRIALS" --workers "$WORKERS" \
+        --out "$ABL/eval-$variant-$ablation"
+    done
+  done
+}
+
+runs() {  # the evaluation folders of the three tables: the main L-Goal ORC and OC, then the ablations
+  echo "$MAIN/eval-orc" "$MAIN/eval-oc"
+  for ablation in $ABLATIONS; do echo "$ABL/eval-orc-$ablation" "$ABL/eval-oc-$ablation"; done
+}
+
+table() {
+  # shellcheck disable=SC2046  # runs prints folder names without spaces
+  slotvla eval-table --layout ablations $(runs)
+}
+
+# Hours of each step that made the ablations: training wall time (one torch thread per run) from each
+# checkpoint's training.json, evaluation wall time (WORKERS simulator processes + a one-thread server)
+# from each summary.json.
+cost() {
+  python3 - "$ABL" <<'PY'
+import json, sys
+from pathlib import Path
+abl, total = Path(sys.argv[1]), 0.0
+for ckpt in sorted(p for p in abl.iterdir() if (p / "training.json").is_file()):
+    runs = json.loads((ckpt / "training.json").read_text())["runs"]
+    own = [r for r in runs if Path(r["out"]).resolve() == ckpt.resolve()]  # not the copied stage-1 records
+    hours = sum(r["wall_s"] for r in own[-1:]) / 3600  # its last record holds the chunks' summed wall time
+    total += hours
+    print(f"train {ckpt.name}: {hours:.2f} h")
+for run in sorted(p for p in abl.iterdir() if (p / "summary.json").is_file()):
+    hours = json.loads((run / "summary.json").read_text())["overall"]["eval_s"] / 3600
+    total += hours
+    print(f"eval {run.name}: {hours:.2f} h")
+print(f"total: {total:.2f} h of wall time")
+PY
+}
+
+case $WHAT in
+  train) train ;;
+  eval) evaluate ;;
+  table) table ;;
+  cost) cost ;;
+  all) train && evaluate && table ;;
+  *) echo "usage: $0 [train|eval|table|cost|all], got '$WHAT'" >&2; exit 2 ;;
+esac

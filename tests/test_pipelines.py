@@ -1,0 +1,130 @@
+"""The long-job scripts in pipelines/: they parse, call only commands and flags that exist, and the
+ablation pipeline's skip, table and cost steps work on results folders laid out as it writes them."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from test_eval_results import _ABLATED, _ablation_run
+
+from slotvla.cli import build_parser
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = sorted((ROOT / "pipelines").glob("*.sh"))
+
+
+def _logical_lines(text: str) -> list[str]:
+    """The script's lines with `\\` continuations joined and comments dropped."""
+    joined = re.sub(r"\\\n\s*", " ", text)
+    return [re.sub(r"(^|\s)#.*$", "", line) for line in joined.splitlines()]
+
+
+def _arrays(lines: list[str]) -> dict[str, str]:
+    """name -> text of each bash array the script defines (`name=(...)`, `local name=(...)`)."""
+    return {m.group(1): m.group(2) for line in lines for m in re.finditer(r"\b(\w+)=\((.*?)\)(?:\s|$)", line)}
+
+
+def _calls(script: Path, prefix: str) -> list[tuple[str, list[str]]]:
+    """(text after `prefix`, the --flags it passes, arrays expanded) for each call of `prefix`."""
+    text = script.read_text()
+    lines = _logical_lines(text)
+    arrays = _arrays(lines)
+    functions = {m.group(1): m.group(2) for m in re.finditer(r"^(\w+)\(\) \{(.*?)^\}", text, re.S | re.M)}
+    calls = []
+    for line in lines:
+        for segment in re.split(r"\|\||&&|;", line):  # a command starts a line or follows || && ;
+            if not segment.strip().startswith(prefix):
+                continue
+            rest = segment.strip()[len(prefix):]
+            for _ in range(3):  # arrays may name arrays
+                rest = re.sub(r'"\$\{(\w+)\[@\]\}"', lambda a: arrays.get(a.group(1), ""), rest)
+            # words a function prints into the call: $(flags_of "$ablation")
+            rest = re.sub(r"\$\((\w+)[^)]*\)", lambda f: " ".join(_logical_lines(functions.get(f.group(1), ""))), rest)
+            calls.append((rest, re.findall(r"(?<![\w-])--[a-z][a-z-]*", rest)))
+    return calls
+
+
+def _subcommand_flags(command: str) -> set[str]:
+    parser = build_parser(command)
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+    return {o for a in sub._actions for o in a.option_strings}
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)
+def test_the_pipeline_script_parses(script):
+    subprocess.run(["bash", "-n", str(script)], check=True)
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)
+def test_the_pipeline_calls_only_subcommands_and_flags_that_exist(script):
+    calls = _calls(script, "slotvla ")
+    assert calls, f"{script.name} calls no slotvla command"
+    for rest, flags in calls:
+        command = rest.split()[0]
+        known = _subcommand_flags(command)
+        assert set(flags) <= known, f"{script.name}: `slotvla {command}` has no {sorted(set(flags) - known)}"
+        layout = re.search(r"--layout (\S+)", rest)
+        if layout:
+            build_parser(command).parse_args([command, "--layout", layout.group(1), "folder"])
+    help_text = subprocess.run([sys.executable, "-m", "slotvla_eval.main_job", "--help"], capture_output=True,
+                               text=True, check=True).stdout
+    for _, flags in _calls(script, "python3 -m slotvla_eval.main_job"):
+        assert flags and all(f in help_text for f in flags), f"{script.name}: main_job lacks one of {flags}"
+
+
+def _pipeline(step: str, runs: Path, **env) -> subprocess.CompletedProcess:
+    path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"  # this environment's slotvla
+    return subprocess.run(["bash", str(ROOT / "pipelines" / "ablations.sh"), step], capture_output=True, text=True,
+                          env={**os.environ, "PATH": path, "RUNS": str(runs), **env}, timeout=300)
+
+
+def _lay_out(runs: Path, **kw) -> dict[str, Path]:
+    """Each _ABLATED run's summary.json where the pipelines write it; {name: folder}."""
+    folders = {}
+    for i, name in enumerate(_ABLATED):
+        variant, ablation = name.split("-")
+        goal = runs / "libero_goal"
+        folder = goal / f"eval-{variant}" if ablation == "main" else goal / "ablations" / f"eval-{variant}-{ablation}"
+        folder.mkdir(parents=True)
+        (folder / "summary.json").write_text(json.dumps(_ablation_run(name, i + 1, 0.1, **kw)))
+        folders[name] = folder
+    return folders
+
+
+def test_the_ablation_pipeline_tables_and_costs_the_folders_it_evaluates_into(tmp_path):
+    folders = _lay_out(tmp_path, eval_s=1800.0)
+    done = _pipeline("table", tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.count("## ") == 3 and "| ORC 8 tokens (ours) |" in done.stdout
+    for folder in folders.values():
+        assert f"({folder})" in done.stdout  # every run is in a footer, by its folder
+    cost = _pipeline("cost", tmp_path)
+    assert cost.returncode == 0, cost.stderr
+    assert "eval eval-orc-kept8: 0.50 h" in cost.stdout and "total: 3.00 h" in cost.stdout  # six ablation runs
+    (folders["orc-kept8"] / "summary.json").unlink()
+    missing = _pipeline("table", tmp_path)
+    assert missing.returncode == 2 and "eval-orc-kept8/summary.json does not exist" in missing.stderr
+
+
+def test_the_ablation_pipeline_skips_finished_evaluations_and_runs_the_rest(tmp_path):
+    folders = _lay_out(tmp_path, n_tasks=10, trials=2)
+    assert _pipeline("eval", tmp_path, TRIALS="2").returncode == 0  # every folder complete: nothing to run
+    (folders["oc-nocarry"] / "summary.json").write_text(json.dumps(_ablation_run("oc-nocarry", 1, 0.1, n_tasks=10,
+                                                                                 trials=1)))
+    rest = _pipeline("eval", tmp_path, TRIALS="2")  # 1 trial of 2 per task: evaluated again, here without a model
+    assert rest.returncode != 0 and "ablations/oc-nocarry: no model.safetensors there" in rest.stderr
+
+
+def test_the_ablation_pipeline_needs_the_main_tables_l_goal_models_first(tmp_path):
+    done = _pipeline("train", tmp_path)
+    assert done.returncode != 0
+    assert "no finished stage-1 run; train the main table's L-Goal models first" in done.stderr
+    assert shlex.quote(str(tmp_path / "libero_goal" / "s1")) in done.stderr or str(tmp_path) in done.stderr
