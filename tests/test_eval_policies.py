@@ -75,3 +75,33 @@ def test_the_summarys_policy_block_records_the_ablation_settings_the_server_repo
     assert (d["slots"], d["slot_filter"], d["slot_carryover"], d["object_tokens"]) == (24, True, True, 4)
     assert (a["slots"], a["slot_filter"], a["slot_carryover"], a["object_tokens"]) == (16, False, False, 16)
     assert a["relation_tokens"] == 16 and a["visual_tokens_per_step"] == 32
+
+
+def test_a_finished_folder_evaluated_again_records_the_servers_model_info_without_running_an_episode(server,
+                                                                                                   tmp_path):
+    """How a summary written before ModelInfo carried the ablation settings gets them: run it again."""
+    import json
+
+    from slotvla_eval.config import EvalConfig, WorkerConfig
+    from slotvla_eval.results import EpisodeLog
+    from slotvla_eval.runner import run_eval
+
+    from slotvla.libero.env import parse_task_list
+
+    (task,) = parse_task_list("libero_goal", "1")
+    EpisodeLog(tmp_path).append({"suite": "libero_goal", "task": task.name, "task_num": 1, "trial": 0, "seed": 0,
+                                 "attempt": 0, "success": True, "steps": 5, "env_steps": 15, "error": None,
+                                 "restarted": 0, "wall_s": 1.0, "visual_tokens_per_step": 28.0,
+                                 "latency_steps_ms": [1.0] * 5, "worker": 0})
+    (tmp_path / "summary.json").write_text(json.dumps({"policy": {"label": "old", "variant": "orc"}}))
+    policy = PolicyConfig(kind="served", target=server.target, label="orc_tiny", deadline_s=20.0)
+    cfg = EvalConfig(suite="libero_goal", tasks="1", trials=1, workers=1, out=str(tmp_path),
+                     worker=WorkerConfig(policy=policy), progress=False)
+
+    def no_worker(wid):
+        raise AssertionError("a finished folder starts no worker")
+
+    summary = run_eval(cfg, make_worker=no_worker, write_plots_files=False)
+    assert summary["overall"]["successes"] == 1 and summary["policy"]["label"] == "orc_tiny"
+    assert (summary["policy"]["slots"], summary["policy"]["slot_filter"], summary["policy"]["slot_carryover"]) == (
+        24, True, True)

@@ -238,7 +238,9 @@ def run_facts(folder: str, summary: dict) -> RunFacts:
     missing = [k for k in _FACTS if k not in policy]
     if missing:
         raise ValueError(f"{folder}/summary.json: its policy block records no {', '.join(missing)} (written "
-                         "before ModelInfo carried them); evaluate the checkpoint again into a new folder")
+                         "before ModelInfo carried them); evaluate its checkpoint again into the same folder "
+                         f"(python -m slotvla_eval.main_job --checkpoint CKPT --suite {ABLATION_SUITE} --out "
+                         f"{folder}): no finished episode runs again, and the summary is rewritten with them")
     return RunFacts(folder, variant, int(policy["slots"]), int(policy["object_tokens"]),
                     int(policy["relation_tokens"]), bool(policy["slot_filter"]), bool(policy["slot_carryover"]),
                     policy.get("preset"))

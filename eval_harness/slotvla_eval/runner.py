@@ -92,7 +92,7 @@ def run_eval(cfg: EvalConfig, make_worker: Callable[[int], object] | None = None
                          "episodes": progress.finished, "workers": cfg.workers,
                          "backend": "ray" if cfg.ray_address else "local"})
 
-    policy = scheduler.policy or _previous_policy(out) or {"label": cfg.worker.policy.kind}
+    policy = scheduler.policy or _served_policy_now(cfg) or _previous_policy(out) or {"label": cfg.worker.policy.kind}
     finals = [r for k, r in log.finals().items() if k in planned_keys]
     task_rows = [{"task_num": n, "task": t.name, "instruction": t.instruction}
                  for t, n in zip(tasks, task_nums, strict=True)]
@@ -103,6 +103,22 @@ def run_eval(cfg: EvalConfig, make_worker: Callable[[int], object] | None = None
 
         write_plots(out, summary, finals)
     return summary
+
+
+def _served_policy_now(cfg: EvalConfig) -> dict | None:
+    """A served policy's summary block from its ModelInfo now (None for other kinds): a resumed folder
+    with no episode left to run still records what this version reads from the server, e.g. the
+    ablation settings; `_identity` has checked that the server serves the folder's checkpoint."""
+    if cfg.worker.policy.kind != "served":
+        return None
+    from slotvla_eval.policies import ServedDriver
+    from slotvla_eval.worker import policy_summary
+
+    driver = ServedDriver(cfg.worker.policy)
+    try:
+        return policy_summary(driver)
+    finally:
+        driver.close()
 
 
 def _previous_policy(out: Path) -> dict | None:
