@@ -1,4 +1,5 @@
-"""The paper's main table (its Table "Benchmark on LIBERO+") with our runs beside its figures.
+"""The paper's main table (its Table "Benchmark on LIBERO+") and its three L-Goal ablation tables,
+with our runs beside its figures.
 
 One table per suite, in the paper's order (Goal, Spatial, Object, Long): our dense, OC and ORC
 columns from `summary.json` files, then the paper's OpenVLA, OC and ORC columns, labelled as the
@@ -6,6 +7,9 @@ paper's (7B-scale models, 224 px). Rows: Average, No. Token, GMACs per step, Tas
 
 The paper's "GFLOPs" row counts multiply-accumulates (its 2,112 for OpenVLA matches a MAC count of
 a 7B decoder over ~300 tokens), so it stands beside our GMACs per step, not our GFLOPs.
+
+The ablation tables (`ablation_tables_markdown`) are laid out the same way, our OC and ORC columns per
+setting then the paper's, each run placed by the model settings its summary records.
 """
 
 from __future__ import annotations
@@ -246,8 +250,8 @@ def run_facts(folder: str, summary: dict) -> RunFacts:
                     policy.get("preset"))
 
 
-def _check_one_change(facts: list[RunFacts]) -> dict[str, RunFacts]:
-    """{variant: main run}; every run must differ from its variant's main run in one ablated setting only."""
+def _check_one_change(facts: list[RunFacts]) -> None:
+    """Refuse runs that are not their variant's main run with at most one ablated setting changed."""
     every = [s for t in ABLATION_TABLES.values() for s in t.settings]
     for r in facts:
         if not any(s.matches(r) for s in every):
@@ -270,7 +274,6 @@ def _check_one_change(facts: list[RunFacts]) -> dict[str, RunFacts]:
             if mine != theirs:
                 raise ValueError(f"{r.folder}: {name} {mine}, expected the {theirs} of the main "
                                  f"{VARIANT_TITLES[r.variant]} run {m.folder} (an ablation changes one setting)")
-    return mains
 
 
 def _ablation_block(table: AblationTable, cells: list[tuple[str, Setting, RunFacts, dict]]) -> str:
