@@ -14,6 +14,7 @@ from slotvla.train.losses import (
     mask_loss,
     objectness_loss,
     relevance_loss,
+    relevance_rank_loss,
     relevance_targets,
     tracking_loss,
 )
@@ -116,6 +117,25 @@ def test_relevance_weights_positives_twice():
     assert logits.grad[0, 1] < 0 and (logits.grad.flatten()[[0, 2, 3, 4, 5, 6, 7]] > 0).all()
     assert logits.grad[0, 1].abs() == pytest.approx(2 * logits.grad[0, 0].abs().item(), rel=1e-6)
     assert relevance_loss((target * 2 - 1) * 20, MATCH, relevant).item() < 1e-6
+
+
+def test_relevance_rank_loss_scores_the_order_the_filter_keeps_by():
+    # frame 0: slots 1 and 3 relevant; frame 1 has no object, so it adds nothing
+    relevant = torch.tensor([[True, True], [False, False]])
+    logits = torch.zeros(2, 4, requires_grad=True)
+    loss = relevance_rank_loss(logits, MATCH, relevant)
+    # each relevant slot against the two other-than-relevant slots: -log(1 / 3)
+    assert loss.item() == pytest.approx(math.log(3), rel=1e-6)
+    loss.backward()
+    g = logits.grad
+    assert g[0, 1] < 0 and g[0, 3] < 0 and g[0, 0] > 0 and g[0, 2] > 0  # relevant up, the rest down
+    assert (g[1] == 0).all()
+    # the same BCE can leave a wrong order that this loss sees: an irrelevant slot above a relevant one
+    right = torch.tensor([[-4.0, 3.0, -4.0, 2.0], [0.0] * 4])
+    wrong = torch.tensor([[2.5, 3.0, -4.0, 2.0], [0.0] * 4])
+    assert relevance_rank_loss(wrong, MATCH, relevant) > 10 * relevance_rank_loss(right, MATCH, relevant)
+    none = relevance_rank_loss(logits, MATCH, torch.zeros(2, 2, dtype=torch.bool))
+    assert none.item() == 0.0 and none.requires_grad
 
 
 def _tracking_inputs():

@@ -300,3 +300,21 @@ def test_history_keeps_a_continued_stage_and_replaces_a_resumed_chunk():
     assert [r["out"] for r in history_after([s1, s2], _record(2, "s2", 200), continued=False)] == ["s1", "s2"]
     # a fresh stage 2 on a stage-1 checkpoint
     assert [r["out"] for r in history_after([s1], s2, continued=True)] == ["s1", "s2"]
+
+
+def test_the_filter_ranking_term_joins_the_stage1_loss_only_when_weighted():
+    from slotvla.train.losses import Stage1Weights
+
+    model = _model()
+    batch = collate([_data()[i] for i in range(2)])
+    torch.manual_seed(0)
+    plain, _ = Stage1Objective()(model, batch, torch.device("cpu"))
+    torch.manual_seed(0)
+    ranked, _ = Stage1Objective(Stage1Weights(relevance_rank=2.0))(model, batch, torch.device("cpu"))
+    assert "loss_relevance_rank" not in plain
+    assert ranked["loss_relevance_rank"].item() > 0
+    others = sum(v for k, v in ranked.items() if k != "loss")
+    assert ranked["loss"].item() == pytest.approx(others.item(), rel=1e-6)
+    assert ranked["loss"].item() == pytest.approx(plain["loss"].item() + ranked["loss_relevance_rank"].item(), rel=1e-5)
+    with pytest.raises(ValueError, match="relevance_rank"):
+        Stage1Weights(relevance_rank=-1.0)

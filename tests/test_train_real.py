@@ -65,10 +65,13 @@ def test_both_stages_reduce_every_loss_on_real_frames(plus_root, tmp_path):
         "overrides": SMALL,
         "quality_windows": 8,
     }
-    s1 = run_training(TrainRequest(stage=1, out=str(tmp_path / "s1"), steps=250, lr=1e-3, **common))
+    s1 = run_training(
+        TrainRequest(stage=1, out=str(tmp_path / "s1"), steps=250, lr=1e-3, relevance_rank=1.0, **common)
+    )
     assert s1["finished"] and s1["frames_per_s"] > 0
     log1 = tmp_path / "s1" / "loss_stage1.jsonl"
-    for key in ("loss_l1", "loss_giou", "loss_objectness", "loss_mask", "loss_relevance", "loss_track", "loss"):
+    terms = ("loss_l1", "loss_giou", "loss_objectness", "loss_mask", "loss_relevance", "loss_relevance_rank")
+    for key in (*terms, "loss_track", "loss"):
         first, last = _first_and_last(log1, key)
         assert last < first, f"stage 1 {key}: first 25 steps {first:.4f}, last 25 {last:.4f}"
     s2 = run_training(
@@ -91,6 +94,7 @@ def test_both_stages_reduce_every_loss_on_real_frames(plus_root, tmp_path):
     assert "## Stage 1" in card and "## Stage 2" in card and "frames/s" in card
     runs = json.loads((tmp_path / "s2" / "training.json").read_text())["runs"]
     assert [r["stage"] for r in runs] == [1, 2]
+    assert runs[0]["objective"]["relevance_rank"] == 1.0 and runs[1]["objective"] is None
     # stage 2 kept the stage-1 weights of its --init (the modules of SlotVLA.stage1_modules)
     STAGE1 = {"encoder", "language", "language_pos", "slot_attention", "slot_heads", "slot_filter"}
     s1_model = load_checkpoint(tmp_path / "s1")

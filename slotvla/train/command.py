@@ -46,6 +46,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--track-temperature", type=float, default=0.1, help="tau of the tracking loss")
     p.add_argument("--track-gap", type=int, default=1, help="frames apart that still count as nearby")
     p.add_argument(
+        "--relevance-rank",
+        type=float,
+        default=0.0,
+        help="stage 1: weight of the filter's ranking loss beside its BCE (relevant slots above the rest)",
+    )
+    p.add_argument(
+        "--match-objectness",
+        type=float,
+        default=0.0,
+        help="stage 1: weight of -sigmoid(objectness) in the Hungarian matching cost (DETR's class cost)",
+    )
+    p.add_argument(
         "--no-proprio-norm",
         action="store_true",
         help="stage 2: feed the decoder raw proprio instead of standardising it with the data's mean / std",
@@ -100,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         track_temperature=args.track_temperature,
         track_gap=args.track_gap,
+        relevance_rank=args.relevance_rank,
+        match_objectness=args.match_objectness,
         quality_windows=args.quality_windows,
         fed_token_noise=args.fed_token_noise,
         normalize_proprio=not args.no_proprio_norm,

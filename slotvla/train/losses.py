@@ -85,6 +85,24 @@ def relevance_loss(
     return F.binary_cross_entropy_with_logits(relevance_logits, target, weight=weight)
 
 
+def relevance_rank_loss(relevance_logits: Tensor, matching: Matching, gt_relevant: Tensor) -> Tensor:
+    """Top-k ranking of the filter: each relevant slot's logit against every other slot of its frame.
+
+    The filter keeps the N_S slots of highest relevance, so what matters is the order, which the
+    per-slot BCE of `relevance_loss` scores only indirectly. For every slot r matched to a
+    task-relevant object this is -log(e^l_r / (e^l_r + sum_j e^l_j)) over the frame's slots j that
+    are not relevant (softmax cross-entropy with the other relevant slots left out), averaged over
+    those slots; 0 for a batch with no relevant object. relevance_logits (F, K); gt_relevant (F, G).
+    """
+    target = relevance_targets(matching, gt_relevant).bool()  # (F, K)
+    if not target.any():
+        return _zero(relevance_logits)
+    others = relevance_logits.float().masked_fill(target, float("-inf"))
+    lse = torch.logsumexp(others, dim=1, keepdim=True)  # (F, 1); -inf when every slot is relevant
+    per_slot = F.softplus(lse - relevance_logits.float())  # (F, K)
+    return per_slot[target].mean()
+
+
 def tracking_loss(
     slots: Tensor,  # (B, T, K, d) final slots S~_t^(T) of B windows of T frames
     slot_ids: Tensor,  # (B, T, K) int64 object identity of each slot, -1 for unmatched
@@ -148,13 +166,14 @@ class Stage1Weights:
     mask: float = 1.0
     track: float = 1.0
     relevance: float = 1.0
+    relevance_rank: float = 0.0  # relevance_rank_loss; 0 leaves the paper's BCE alone
     track_temperature: float = 0.1
     track_max_frame_gap: int = 1
     relevance_pos_weight: float = 2.0
     relevance_neg_weight: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("l1", "giou", "objectness", "mask", "track", "relevance"):
+        for name in ("l1", "giou", "objectness", "mask", "track", "relevance", "relevance_rank"):
             if getattr(self, name) < 0:
                 raise ValueError(f"Stage1Weights.{name} is {getattr(self, name)}, expected >= 0")
         if self.track_temperature <= 0:

@@ -48,6 +48,8 @@ class TrainRequest:
     seed: int = 0
     track_temperature: float = 0.1
     track_gap: int = 1
+    relevance_rank: float = 0.0  # stage 1: weight of the filter's ranking loss
+    match_objectness: float = 0.0  # stage 1: objectness term of the matching cost
     normalize_proprio: bool = True  # stage 2: the decoder reads o_t standardised with the data's statistics
     fed_token_noise: float = 0.0  # stage 2: chance a teacher-forced action token is a random bin
     quality_windows: int = 256
@@ -192,11 +194,15 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
         stop_after=req.stop_after,
     )
     if req.stage == 1:
+        from slotvla.train.matcher import HungarianMatcher, MatcherConfig
         from slotvla.train.stage1 import Stage1Objective, stage1_parameters
 
-        objective = Stage1Objective(
-            Stage1Weights(track_temperature=req.track_temperature, track_max_frame_gap=req.track_gap)
+        weights = Stage1Weights(
+            relevance_rank=req.relevance_rank,
+            track_temperature=req.track_temperature,
+            track_max_frame_gap=req.track_gap,
         )
+        objective = Stage1Objective(weights, HungarianMatcher(MatcherConfig(cost_objectness=req.match_objectness)))
         trainable, prepare, metrics = stage1_parameters(model), None, _matched_iou
     else:
         from slotvla.train.stage2 import Stage2Objective, freeze_stage1, stage2_parameters
@@ -257,6 +263,15 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "batch_size": req.batch_size,
             "lr": req.lr,
             "seed": req.seed,
+            # what a later stage 1 must repeat to be trained the same way (pipelines/ablations.sh)
+            "objective": {
+                "relevance_rank": req.relevance_rank,
+                "match_objectness": req.match_objectness,
+                "track_temperature": req.track_temperature,
+                "track_gap": req.track_gap,
+            }
+            if req.stage == 1
+            else None,
             "resumed": result.resumed,
             # a chunked run (--stop-after, or a kill) sums the wall time of its processes
             "wall_s": result.wall_s + (earlier[-1]["wall_s"] if earlier and result.resumed else 0.0),
@@ -291,4 +306,10 @@ def _quality(model, objective, req: TrainRequest, device: torch.device, collate)
     idx = [int(i * len(val) / n) for i in range(n)]
     batches = (collate([val[i] for i in idx[s : s + req.batch_size]]) for s in range(0, n, req.batch_size))
     torch.manual_seed(req.seed)  # the slot noise of the evaluation
-    return stage1_quality(model, objective, batches, device, req.window)
+    # Always matched on box costs alone, whatever the run trained with (--match-objectness), so that
+    # the figures of every stage 1 are measured the same way and can be compared.
+    from slotvla.train.matcher import HungarianMatcher
+    from slotvla.train.stage1 import Stage1Objective
+
+    measure = Stage1Objective(objective.weights, HungarianMatcher())
+    return stage1_quality(model, measure, batches, device, req.window)

@@ -20,6 +20,7 @@ from slotvla.train.losses import (
     mask_loss,
     objectness_loss,
     relevance_loss,
+    relevance_rank_loss,
     tracking_loss,
 )
 from slotvla.train.matcher import HungarianMatcher, Matching
@@ -76,6 +77,8 @@ class Stage1Objective:
             "loss_relevance": w.relevance
             * relevance_loss(rel, matching, gt_relevant, w.relevance_pos_weight, w.relevance_neg_weight),
         }
+        if w.relevance_rank:
+            losses["loss_relevance_rank"] = w.relevance_rank * relevance_rank_loss(rel, matching, gt_relevant)
         slot_ids = _slot_instance_ids(matching, gt_ids).view(b, t, -1)  # (B, T, K)
         groups = episode_groups(list(batch["episode_key"]), device)
         track = tracking_loss(slots, slot_ids, groups, w.track_temperature, w.track_max_frame_gap)
