@@ -71,3 +71,24 @@ def test_bad_shapes_and_config_are_named():
         HungarianMatcher()(torch.rand(2, 4, 4), torch.rand(2, 3, 4), torch.ones(2, 4, dtype=torch.bool))
     with pytest.raises(ValueError, match="cost_l1"):
         MatcherConfig(cost_l1=-1.0)
+
+
+def test_relevance_cost_gives_a_relevant_object_the_slot_the_filter_ranks_high():
+    # two slots with the same box, two objects at that box: only object 0 is task-relevant
+    pred = torch.tensor([[[0.5, 0.5, 0.2, 0.2], [0.5, 0.5, 0.2, 0.2], [0.1, 0.1, 0.05, 0.05]]])
+    gt = torch.tensor([[[0.5, 0.5, 0.2, 0.2], [0.52, 0.5, 0.2, 0.2]]])
+    valid = torch.ones(1, 2, dtype=torch.bool)
+    relevant = torch.tensor([[True, False]])
+    for high in (0, 1):  # the filter's favourite slot gets the relevant object, whichever it is
+        relevance = torch.full((1, 3), -3.0)
+        relevance[0, high] = 3.0
+        m = HungarianMatcher(MatcherConfig(cost_relevance=2.0))(pred, gt, valid, None, relevance, relevant)
+        assert m.gt_to_slot[0, 0].item() == high and m.gt_to_slot[0, 1].item() == 1 - high
+    # off by default: the boxes alone decide, whatever the relevance says
+    relevance = torch.tensor([[-3.0, 3.0, -3.0]])
+    boxes_only = HungarianMatcher()(pred, gt, valid, None, relevance, relevant)
+    assert boxes_only.gt_to_slot.tolist() == HungarianMatcher()(pred, gt, valid).gt_to_slot.tolist()
+    with pytest.raises(ValueError, match="cost_relevance"):
+        HungarianMatcher(MatcherConfig(cost_relevance=1.0))(pred, gt, valid)
+    with pytest.raises(ValueError, match="cost_relevance"):
+        MatcherConfig(cost_relevance=-1.0)

@@ -318,3 +318,22 @@ def test_the_filter_ranking_term_joins_the_stage1_loss_only_when_weighted():
     assert ranked["loss"].item() == pytest.approx(plain["loss"].item() + ranked["loss_relevance_rank"].item(), rel=1e-5)
     with pytest.raises(ValueError, match="relevance_rank"):
         Stage1Weights(relevance_rank=-1.0)
+
+
+def test_stage1_matches_with_the_filter_relevance_when_asked():
+    from slotvla.train.matcher import HungarianMatcher, MatcherConfig
+
+    model = _model()
+    batch = collate([_data()[i] for i in range(2)])
+    matcher = HungarianMatcher(MatcherConfig(cost_l1=0.0, cost_giou=0.0, cost_relevance=1.0))
+    torch.manual_seed(0)
+    losses, ex = Stage1Objective(matcher=matcher)(model, batch, torch.device("cpu"))
+    assert torch.isfinite(losses["loss"])
+    # with the relevance term alone, the relevant objects of a frame take its slots ranked highest
+    frame, slot, gt = ex["matching"].pairs()
+    relevant = ex["gt_relevant"][frame, gt].bool()
+    assert relevant.any()
+    for f in frame[relevant].unique().tolist():
+        mine = slot[relevant & (frame == f)]
+        top = ex["relevance_logits"][f].topk(len(mine)).indices
+        assert sorted(mine.tolist()) == sorted(top.tolist())

@@ -58,6 +58,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="stage 1: weight of -sigmoid(objectness) in the Hungarian matching cost (DETR's class cost)",
     )
     p.add_argument(
+        "--match-relevance",
+        type=float,
+        default=0.0,
+        help="stage 1: weight of -sigmoid(relevance) in the matching cost of task-relevant objects",
+    )
+    p.add_argument(
         "--no-proprio-norm",
         action="store_true",
         help="stage 2: feed the decoder raw proprio instead of standardising it with the data's mean / std",
@@ -114,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         track_gap=args.track_gap,
         relevance_rank=args.relevance_rank,
         match_objectness=args.match_objectness,
+        match_relevance=args.match_relevance,
         quality_windows=args.quality_windows,
         fed_token_noise=args.fed_token_noise,
         normalize_proprio=not args.no_proprio_norm,

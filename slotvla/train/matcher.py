@@ -2,8 +2,10 @@
 
 The paper aligns the N_S~ slots of each frame with its N_G < N_S~ annotated objects "via Hungarian
 matching using box-based costs"; the costs are DETR's: L1 distance of (cx, cy, w, h) plus negative
-generalised IoU. An optional objectness term (DETR's class cost) is available but off by default,
-since the paper names box costs only.
+generalised IoU. Two optional terms are off by default, since the paper names box costs only: an
+objectness term (DETR's class cost), and a relevance term that, for task-relevant objects only, favours
+the slots the task-aware filter already ranks high, so that the slot trained as "the soup" is the one
+the filter keeps (docs/training.md has the A/B that moved kept cover with it).
 """
 
 from __future__ import annotations
@@ -25,12 +27,13 @@ class MatcherConfig:
     cost_l1: float = 5.0
     cost_giou: float = 2.0
     cost_objectness: float = 0.0  # weight on -sigmoid(objectness logit); 0 = box costs only
+    cost_relevance: float = 0.0  # weight on -sigmoid(relevance logit), task-relevant objects only
 
     def __post_init__(self) -> None:
-        for name in ("cost_l1", "cost_giou", "cost_objectness"):
+        for name in ("cost_l1", "cost_giou", "cost_objectness", "cost_relevance"):
             if getattr(self, name) < 0:
                 raise ValueError(f"MatcherConfig.{name} is {getattr(self, name)}, expected >= 0")
-        if self.cost_l1 == 0 and self.cost_giou == 0 and self.cost_objectness == 0:
+        if self.cost_l1 == 0 and self.cost_giou == 0 and self.cost_objectness == 0 and self.cost_relevance == 0:
             raise ValueError("MatcherConfig: every cost weight is 0, expected at least one > 0")
 
 
@@ -63,8 +66,16 @@ class HungarianMatcher:
     def __init__(self, config: MatcherConfig | None = None) -> None:
         self.config = config or MatcherConfig()
 
-    def cost_matrix(self, pred_boxes: Tensor, gt_boxes: Tensor, objectness: Tensor | None = None) -> Tensor:
-        """Matching cost of one frame: pred (K, 4) and gt (G, 4) cx,cy,w,h, objectness (K,) -> (K, G)."""
+    def cost_matrix(
+        self,
+        pred_boxes: Tensor,
+        gt_boxes: Tensor,
+        objectness: Tensor | None = None,
+        relevance: Tensor | None = None,
+        gt_relevant: Tensor | None = None,
+    ) -> Tensor:
+        """Matching cost of one frame: pred (K, 4) and gt (G, 4) cx,cy,w,h, objectness and relevance
+        logits (K,), gt_relevant (G,) bool -> (K, G)."""
         c = self.config
         cost = c.cost_l1 * torch.cdist(pred_boxes, gt_boxes, p=1)
         if c.cost_giou:
@@ -72,6 +83,8 @@ class HungarianMatcher:
             cost = cost - c.cost_giou * giou
         if c.cost_objectness and objectness is not None:
             cost = cost - c.cost_objectness * objectness.sigmoid()[:, None]
+        if c.cost_relevance and relevance is not None and gt_relevant is not None:
+            cost = cost - c.cost_relevance * relevance.sigmoid()[:, None] * gt_relevant.to(cost.dtype)[None, :]
         return cost
 
     @torch.no_grad()
@@ -81,6 +94,8 @@ class HungarianMatcher:
         gt_boxes: Tensor,  # (F, G, 4) cx, cy, w, h in [0, 1], padded
         gt_valid: Tensor,  # (F, G) bool: object present in that frame
         objectness: Tensor | None = None,  # (F, K) logits, used only if cost_objectness > 0
+        relevance: Tensor | None = None,  # (F, K) filter logits, used only if cost_relevance > 0
+        gt_relevant: Tensor | None = None,  # (F, G) bool task-relevant flags, with relevance
     ) -> Matching:
         """Match every frame independently; frames with no valid object match nothing."""
         if pred_boxes.dim() != 3 or pred_boxes.shape[-1] != 4:
@@ -95,13 +110,23 @@ class HungarianMatcher:
         gt = gt_boxes.detach().float().cpu()
         valid = gt_valid.detach().bool().cpu()
         obj = objectness.detach().float().cpu() if objectness is not None else None
+        if self.config.cost_relevance and (relevance is None or gt_relevant is None):
+            raise ValueError("MatcherConfig.cost_relevance > 0 needs the relevance logits and gt_relevant flags")
+        rel = relevance.detach().float().cpu() if relevance is not None else None
+        gt_rel = gt_relevant.detach().bool().cpu() if gt_relevant is not None else None
         gt_to_slot = np.full((n_frames, n_gt), -1, dtype=np.int64)
         slot_to_gt = np.full((n_frames, n_slots), -1, dtype=np.int64)
         for f in range(n_frames):
             idx = torch.nonzero(valid[f], as_tuple=True)[0]
             if idx.numel() == 0:
                 continue  # nothing visible: every slot is "no object"
-            cost = self.cost_matrix(pred[f], gt[f, idx], None if obj is None else obj[f])  # (K, G_f)
+            cost = self.cost_matrix(
+                pred[f],
+                gt[f, idx],
+                None if obj is None else obj[f],
+                None if rel is None else rel[f],
+                None if gt_rel is None else gt_rel[f, idx],
+            )  # (K, G_f)
             rows, cols = linear_sum_assignment(cost.numpy())
             gt_cols = idx.numpy()[cols]
             gt_to_slot[f, gt_cols] = rows

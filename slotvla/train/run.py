@@ -50,6 +50,7 @@ class TrainRequest:
     track_gap: int = 1
     relevance_rank: float = 0.0  # stage 1: weight of the filter's ranking loss
     match_objectness: float = 0.0  # stage 1: objectness term of the matching cost
+    match_relevance: float = 0.0  # stage 1: relevance term of the matching cost (relevant objects)
     normalize_proprio: bool = True  # stage 2: the decoder reads o_t standardised with the data's statistics
     fed_token_noise: float = 0.0  # stage 2: chance a teacher-forced action token is a random bin
     quality_windows: int = 256
@@ -202,7 +203,8 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             track_temperature=req.track_temperature,
             track_max_frame_gap=req.track_gap,
         )
-        objective = Stage1Objective(weights, HungarianMatcher(MatcherConfig(cost_objectness=req.match_objectness)))
+        matching = MatcherConfig(cost_objectness=req.match_objectness, cost_relevance=req.match_relevance)
+        objective = Stage1Objective(weights, HungarianMatcher(matching))
         trainable, prepare, metrics = stage1_parameters(model), None, _matched_iou
     else:
         from slotvla.train.stage2 import Stage2Objective, freeze_stage1, stage2_parameters
@@ -267,6 +269,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "objective": {
                 "relevance_rank": req.relevance_rank,
                 "match_objectness": req.match_objectness,
+                "match_relevance": req.match_relevance,
                 "track_temperature": req.track_temperature,
                 "track_gap": req.track_gap,
             }
@@ -306,7 +309,7 @@ def _quality(model, objective, req: TrainRequest, device: torch.device, collate)
     idx = [int(i * len(val) / n) for i in range(n)]
     batches = (collate([val[i] for i in idx[s : s + req.batch_size]]) for s in range(0, n, req.batch_size))
     torch.manual_seed(req.seed)  # the slot noise of the evaluation
-    # Always matched on box costs alone, whatever the run trained with (--match-objectness), so that
+    # Always matched on box costs alone, whatever the run trained with (--match-*), so that
     # the figures of every stage 1 are measured the same way and can be compared.
     from slotvla.train.matcher import HungarianMatcher
     from slotvla.train.stage1 import Stage1Objective

@@ -66,7 +66,7 @@ class Stage1Objective:
         gt_masks = batch["masks"].to(device).flatten(0, 1)  # (B*T, G, H, W)
         gt_relevant = batch["relevant"].to(device).flatten(0, 1)  # (B*T, G)
         gt_ids = batch["instance_ids"].to(device).flatten(0, 1)  # (B*T, G)
-        matching = self.matcher(boxes, gt_boxes, gt_valid, obj)
+        matching = self.matcher(boxes, gt_boxes, gt_valid, obj, rel, gt_relevant)
 
         l1, giou = box_losses(boxes, gt_boxes, matching)
         losses = {
@@ -89,6 +89,7 @@ class Stage1Objective:
             "boxes": boxes.detach(),
             "gt_boxes": gt_boxes,
             "gt_relevant": gt_relevant,
+            "relevance_logits": rel.detach(),
             "kept": torch.stack([f.kept for f in frames], 1).flatten(0, 1),
             "slot_ids": slot_ids,
         }
