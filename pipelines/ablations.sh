@@ -50,8 +50,9 @@ sys.exit(0 if runs and runs[-1].get("finished") else 1)
 PY
 }
 
-# "steps batch window lr rank" of stage $2's last finished run in checkpoint $1: the main table's
-# budget, and its stage 1's --relevance-rank (0 where training.json predates it).
+# "steps batch window lr rank match_objectness match_relevance" of stage $2's last finished run in
+# checkpoint $1: the main table's budget, and its stage 1's objective flags (0 where training.json
+# predates them).
 budget() {
   python3 - "$1" "$2" <<'PY'
 import json, sys
@@ -63,7 +64,9 @@ if not done:
     sys.exit(f"{path}: no finished stage-{sys.argv[2]} run; train the main table's L-Goal models first "
              "(SUITES=libero_goal bash pipelines/main_table.sh train)")
 r = done[-1]
-print(r["steps"], r["batch_size"], r["window"], r["lr"], (r.get("objective") or {}).get("relevance_rank", 0.0))
+o = r.get("objective") or {}
+print(r["steps"], r["batch_size"], r["window"], r["lr"],
+      *(o.get(k, 0.0) for k in ("relevance_rank", "match_objectness", "match_relevance")))
 PY
 }
 
@@ -118,17 +121,18 @@ stage1_note() {
 }
 
 train() {
-  local s1 s2 main_shape s1_steps s1_batch s1_window s1_lr s1_rank s2_steps s2_batch s2_window s2_lr slots queries
+  local s1 s2 main_shape s1_steps s1_batch s1_window s1_lr s1_rank s1_mobj s1_mrel s2_steps s2_batch s2_window s2_lr slots queries
   s1=$(budget "$MAIN/s1" 1)  # a failure here stops the script (set -e), where `read < <(...)` would not
   s2=$(budget "$MAIN/orc" 2)
   main_shape=$(shape "$MAIN/s1")
-  read -r s1_steps s1_batch s1_window s1_lr s1_rank <<< "$s1"
-  read -r s2_steps s2_batch s2_window s2_lr _ <<< "$s2"
+  read -r s1_steps s1_batch s1_window s1_lr s1_rank s1_mobj s1_mrel <<< "$s1"
+  read -r s2_steps s2_batch s2_window s2_lr _ _ _ <<< "$s2"
   read -r slots queries <<< "$main_shape"
   local data=(--data "$DATA/libero_plus" --suites "$SUITE")
   finished "$ABL/s1-nocarry" 1 || slotvla train --stage 1 "${data[@]}" --batch-size "$s1_batch" --window "$s1_window" \
     --variant orc --slots "$slots" --relation-queries "$queries" --kept-slots 4 --no-carryover \
-    --steps "$s1_steps" --lr "$s1_lr" --relevance-rank "$s1_rank" --out "$ABL/s1-nocarry"
+    --steps "$s1_steps" --lr "$s1_lr" --relevance-rank "$s1_rank" --match-objectness "$s1_mobj" \
+    --match-relevance "$s1_mrel" --out "$ABL/s1-nocarry"
   for ablation in $ABLATIONS; do
     local init=$MAIN/s1
     [ "$ablation" = nocarry ] && init=$ABL/s1-nocarry

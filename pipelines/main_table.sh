@@ -19,7 +19,10 @@ SUITES=${SUITES:-"libero_object libero_goal"}
 PER_TASK=${PER_TASK:-50}
 S1_STEPS=${S1_STEPS:-6000}             # stage 1 (shared by ORC and OC)
 S2_STEPS=${S2_STEPS:-8000}             # stage 2 of ORC and OC, and dense's only stage: one budget in frames
-S1_RANK=${S1_RANK:-1}                  # stage 1's filter ranking term (docs/training.md: kept cover 0.25 -> 0.42)
+# stage 1's objective beyond the paper's (docs/training.md): kept cover 0.25 -> 0.52 in its A/B
+S1_MATCH_OBJECTNESS=${S1_MATCH_OBJECTNESS:-1}
+S1_MATCH_RELEVANCE=${S1_MATCH_RELEVANCE:-2}
+S1_RANK=${S1_RANK:-0}
 BATCH=${BATCH:-8}
 WINDOW=${WINDOW:-4}
 TRIALS=${TRIALS:-20}
@@ -57,7 +60,8 @@ train() {
     local common=(--data "$DATA/libero_plus" --suites "$suite" --batch-size "$BATCH" --window "$WINDOW")
     finished "$RUNS/$suite/s1" 1 || slotvla train --stage 1 "${common[@]}" --variant orc \
       --slots "$n" --relation-queries "$n" --kept-slots 4 --steps "$S1_STEPS" --lr 3e-4 \
-      --relevance-rank "$S1_RANK" --out "$RUNS/$suite/s1"
+      --match-objectness "$S1_MATCH_OBJECTNESS" --match-relevance "$S1_MATCH_RELEVANCE" --relevance-rank "$S1_RANK" \
+      --out "$RUNS/$suite/s1"
     finished "$RUNS/$suite/orc" 2 || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
       --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/orc"
     finished "$RUNS/$suite/oc" 2 || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
