@@ -38,17 +38,7 @@ WORKERS=${WORKERS:-2}
 ABLATIONS="nofilter kept8 nocarry"
 export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl} LP_NUM_THREADS=1 HF_HUB_OFFLINE=1
 
-# Has the last run of this stage in checkpoint $1 reached its planned steps? (as main_table.sh)
-finished() {
-  python3 - "$1" "$2" <<'PY'
-import json, sys
-from pathlib import Path
-path = Path(sys.argv[1]) / "training.json"
-runs = json.loads(path.read_text()) if path.is_file() else []
-runs = [r for r in (runs if isinstance(runs, list) else runs.get("runs", [])) if r.get("stage") == int(sys.argv[2])]
-sys.exit(0 if runs and runs[-1].get("finished") else 1)
-PY
-}
+source pipelines/lib/checkpoints.sh  # finished
 
 # "steps batch window lr rank match_objectness match_relevance" of stage $2's last finished run in
 # checkpoint $1: the main table's budget, and its stage 1's objective flags (0 where training.json

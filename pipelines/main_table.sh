@@ -32,17 +32,7 @@ export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl} L
 slots_of() { case $1 in libero_goal) echo 16 ;; *) echo 24 ;; esac; }
 max_tries_of() { case $1 in libero_goal) echo 90 ;; *) echo 75 ;; esac; }  # libero_goal task 2: 70% expert
 
-# Has the last run of this stage in checkpoint $1 reached its planned steps?
-finished() {
-  python3 - "$1" "$2" <<'PY'
-import json, sys
-from pathlib import Path
-path = Path(sys.argv[1]) / "training.json"
-runs = json.loads(path.read_text()) if path.is_file() else []
-runs = [r for r in (runs if isinstance(runs, list) else runs.get("runs", [])) if r.get("stage") == int(sys.argv[2])]
-sys.exit(0 if runs and runs[-1].get("finished") else 1)
-PY
-}
+source pipelines/lib/checkpoints.sh  # finished
 
 data() {
   for suite in $SUITES; do
