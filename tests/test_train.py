@@ -302,6 +302,18 @@ def test_history_keeps_a_continued_stage_and_replaces_a_resumed_chunk():
     assert [r["out"] for r in history_after([s1], s2, continued=True)] == ["s1", "s2"]
 
 
+def test_the_card_gives_each_run_its_cpu_hours_when_recorded():
+    from slotvla.model.config import preset_config
+    from slotvla.train.card import render_card
+
+    s1 = {**_record(1, "s1", 100), "cpu_s": 9000.0}
+    s2 = _record(2, "s2", 200, init="s1")  # written before runs recorded their CPU time
+    card = render_card(preset_config("orc", "tiny").to_dict(), [s1, s2])
+    stage1, stage2 = card.split("## Stage 2")
+    assert "wall time 1 s, 2.50 CPU hours;" in stage1
+    assert "wall time 1 s;" in stage2 and "CPU hours" not in stage2
+
+
 def test_the_filter_ranking_term_joins_the_stage1_loss_only_when_weighted():
     from slotvla.train.losses import Stage1Weights
 

@@ -95,6 +95,8 @@ def test_both_stages_reduce_every_loss_on_real_frames(plus_root, tmp_path):
     runs = json.loads((tmp_path / "s2" / "training.json").read_text())["runs"]
     assert [r["stage"] for r in runs] == [1, 2]
     assert runs[0]["objective"]["relevance_rank"] == 1.0 and runs[1]["objective"] is None
+    # each run's cost: CPU seconds of its process and data-loader workers, shown in hours on the card
+    assert all(r["cpu_s"] > 0 for r in runs) and card.count("CPU hours") == 2
     # stage 2 kept the stage-1 weights of its --init (the modules of SlotVLA.stage1_modules)
     STAGE1 = {"encoder", "language", "language_pos", "slot_attention", "slot_heads", "slot_filter"}
     s1_model = load_checkpoint(tmp_path / "s1")

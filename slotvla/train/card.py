@@ -47,6 +47,11 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _cpu_hours(run: dict) -> str:
+    """", 1.23 CPU hours" for a run that recorded its CPU time (records written before `cpu_s` have none)."""
+    return f", {run['cpu_s'] / 3600:.2f} CPU hours" if run.get("cpu_s") is not None else ""
+
+
 def base_lines(bases: dict[str, dict[str, str]] | None) -> list[str]:
     """Card lines naming the pretrained folders a checkpoint needs and does not contain."""
     return [
@@ -88,7 +93,8 @@ def render_card(cfg: dict[str, Any], runs: list[dict[str, Any]], previous_card: 
             f"- command: `{run['command']}`",
             f"- settings: batch {run['batch_size']} x {run['world']} process(es), lr {run['lr']}, "
             f"device {run['device']}, seed {run['seed']}",
-            f"- wall time {run['wall_s']:.0f} s{resumed}; throughput {run['frames_per_s']:.1f} frames/s",
+            f"- wall time {run['wall_s']:.0f} s{resumed}{_cpu_hours(run)}; "
+            f"throughput {run['frames_per_s']:.1f} frames/s",
             f"- final losses (mean of the last 50 steps): {losses}",
         ]
         if run.get("quality"):

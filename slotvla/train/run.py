@@ -138,6 +138,15 @@ def proprio_statistics(dataset, floor: float = 1e-3) -> tuple[tuple[float, ...],
     return tuple(float(x) for x in mean), tuple(float(x) for x in std)
 
 
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process's threads and of its finished children (data-loader
+    workers): what a run costs on a shared machine, where wall time also counts the neighbours."""
+    import resource
+
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def _episode_count(dataset) -> int | str:
     for name in ("num_episodes", "episodes"):
         v = getattr(dataset, name, None)
@@ -167,6 +176,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
     from slotvla.train.losses import Stage1Weights
     from slotvla.train.trainer import TrainConfig, fit
 
+    cpu_at_start = _cpu_s()
     runtime = setup_runtime(req.device)
     if runtime.device.type == "cpu":
         # One thread unless asked: on this project's shared 2-core machine two intra-op threads made a
@@ -232,6 +242,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
         extra_state=extra,
         metrics=metrics,
     )
+    cpu_s = _cpu_s() - cpu_at_start
     quality = None
     if req.stage == 1 and result.end_step == req.steps and runtime.is_main:
         quality = _quality(model, objective, req, runtime.device, collate)
@@ -245,6 +256,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
         "finished": result.end_step == req.steps,
         "frames_per_s": result.frames_per_s,
         "wall_s": result.wall_s,
+        "cpu_s": cpu_s,
         "device": str(runtime.device),
         "world": runtime.world,
         "final": result.final,
@@ -278,6 +290,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "resumed": result.resumed,
             # a chunked run (--stop-after, or a kill) sums the wall time of its processes
             "wall_s": result.wall_s + (earlier[-1]["wall_s"] if earlier and result.resumed else 0.0),
+            "cpu_s": cpu_s + (earlier[-1].get("cpu_s", 0.0) if earlier and result.resumed else 0.0),
             "quality_split": "val" if req.split == "train" else "val (also trained on: --split all)",
         }
         runs = history_after(base, record, continued=req.init is not None)
