@@ -17,6 +17,14 @@ with one thread and with all usable cores at batch 1 and at max_batch during its
 each batch size with the faster (`ThreadPlan`). More threads must be at least 10% faster to be
 chosen: a team that barely helps on an idle machine costs the most once the machine gets busy.
 
+A team only pays while its cores are free. Measured in-process on this project's 2-core VM while one
+simulator ran beside it, two threads were 17-34% slower than one at every batch size from 1 to 16
+(b16: 140.2 ms with one thread, 168.8 ms with two), where on the idle machine two were 20% faster at
+batch 16; and in `slotvla eval-bench` the team's second thread also takes its core from a simulator
+worker. So the plan's team is a ceiling: before each step, `ThreadPlan.apply` counts the cores that
+other processes kept busy lately (`OtherLoad`, from /proc/stat, sampled at most twice a second) and
+runs with no more threads than the cores left free, rounded, and at least one.
+
 OpenMP's wait policy: libgomp's default has an idle worker spin for 300,000 rounds (a few ms) before it
 sleeps. On a machine whose cores are also busy with other work (clients, simulators, other jobs), a
 teammate is often preempted, and every barrier of the step then spins out in full: measured on this
@@ -71,6 +79,76 @@ def configure_torch(threads: int | None = None) -> int:
 # More threads are chosen only when at least this much faster (see the module docstring).
 MORE_THREADS_MIN_GAIN = 0.10
 
+PROC_STAT = Path("/proc/stat")
+
+
+class OtherLoad:
+    """How many of this process's cores other processes kept busy lately, from /proc/stat's per-CPU
+    counters minus this process's own CPU time (all its threads: the model's team, gRPC's, the loop's).
+
+    Sampled at most once per `interval_s`: `busy_cores()` returns the figure of the last complete
+    interval. Where it cannot be known it is 0.0 (no /proc/stat, or a CPU quota smaller than the
+    affinity mask, since then the host's other tenants share those CPUs under their own quotas).
+    """
+
+    def __init__(
+        self,
+        cpus: set[int] | None = None,
+        interval_s: float = 0.5,
+        stat: Path = PROC_STAT,
+        clock: Callable[[], float] = time.monotonic,
+        own_cpu_s: Callable[[], float] = time.process_time,
+    ):
+        self.cpus = cpus if cpus is not None else _affinity()
+        self.interval_s = interval_s
+        self.stat = stat
+        self._clock, self._own_cpu_s = clock, own_cpu_s
+        self._tick_s = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01
+        self._busy = 0.0
+        self._last = self._sample()
+
+    def busy_cores(self) -> float:
+        """Cores' worth of CPU time other processes used over the last interval (>= 0)."""
+        now = self._sample()
+        if now is None or self._last is None:
+            self._last = now
+            return self._busy
+        seconds = now[0] - self._last[0]
+        if seconds >= self.interval_s:
+            machine = (now[1] - self._last[1]) * self._tick_s
+            own = now[2] - self._last[2]
+            self._busy = max(0.0, (machine - own) / seconds)
+            self._last = now
+        return self._busy
+
+    def _sample(self) -> tuple[float, int, float] | None:
+        """(clock, busy ticks of our CPUs, own CPU seconds), or None where /proc/stat is unreadable."""
+        try:
+            lines = self.stat.read_text().splitlines()
+        except OSError:
+            return None
+        ticks = 0
+        for line in lines:
+            name, _, rest = line.partition(" ")
+            if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in self.cpus:
+                # user nice system idle iowait irq softirq steal ...: idle, iowait and steal are no one's work
+                f = [int(x) for x in rest.split()]
+                ticks += f[0] + f[1] + f[2] + f[5] + f[6]
+        return self._clock(), ticks, self._own_cpu_s()
+
+
+def _affinity() -> set[int]:
+    return set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else set(range(os.cpu_count() or 1))
+
+
+def load_of_others(cores: int) -> OtherLoad | None:
+    """An `OtherLoad` over this process's CPUs, or None where the CPUs are not this process's to count:
+    a CPU quota (`docker --cpus`) below the affinity mask means the host's other tenants share them."""
+    cpus = _affinity()
+    if cores < len(cpus) or not PROC_STAT.is_file():
+        return None
+    return OtherLoad(cpus)
+
 
 @dataclass
 class ThreadPlan:
@@ -79,6 +157,8 @@ class ThreadPlan:
     lone: int
     batch: int
     measured_ms: dict[str, float] = field(default_factory=dict)  # "b{rows}t{threads}" -> median step ms
+    others: OtherLoad | None = None  # when set, a team never outnumbers the cores other processes leave free
+    cores: int = 1  # the cores this process may use (what `others` is subtracted from)
     _current: int | None = None
 
     @classmethod
@@ -89,6 +169,9 @@ class ThreadPlan:
     def apply(self, rows: int) -> None:
         """Before a step of `rows` rows, on the thread that runs it: set torch's thread count."""
         threads = self.lone if rows == 1 else self.batch
+        if threads > 1 and self.others is not None:
+            free = self.cores - self.others.busy_cores()
+            threads = max(1, min(threads, math.floor(free + 0.5)))
         if threads != self._current:
             import torch
 
@@ -98,7 +181,10 @@ class ThreadPlan:
     def describe(self) -> str:
         """One line for the log, with the timings it was chosen from."""
         timings = ", ".join(f"{k} {v:.1f} ms" for k, v in self.measured_ms.items())
-        return f"{self.lone} for a lone step, {self.batch} for a batch" + (f" (measured: {timings})" if timings else "")
+        text = f"{self.lone} for a lone step, {self.batch} for a batch"
+        if self.others is not None and max(self.lone, self.batch) > 1:
+            text += ", fewer while other processes keep cores busy"
+        return text + (f" (measured: {timings})" if timings else "")
 
 
 def zero_input_step(policy, state) -> Callable[[int], None]:
@@ -136,5 +222,7 @@ def measure_thread_plan(step: Callable[[int], None], cores: int, max_batch: int,
         return cores if median[(rows, cores)] <= (1 - MORE_THREADS_MIN_GAIN) * median[(rows, 1)] else 1
 
     plan = ThreadPlan(best(1), best(max_batch), {f"b{r}t{t}": ms for (r, t), ms in median.items()})
+    if max(plan.lone, plan.batch) > 1:
+        plan.others, plan.cores = load_of_others(cores), cores
     plan.apply(1)
     return plan
