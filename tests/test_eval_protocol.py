@@ -109,6 +109,8 @@ def test_killed_run_resumes_without_repeating_or_losing_episodes(tmp_path):
     assert after[: len(before)] == before
     assert sorted(x["trial"] for x in after) == [0, 1, 2, 3]  # each episode exactly once
     assert summary["overall"]["episodes"] == 4 and summary["complete"]
+    # the killed invocation left no run record; the one that finished counts its worker's CPU time
+    assert len(read_jsonl(out / "runs.jsonl")) == 1 and summary["overall"]["cpu_s"] > 0
 
 
 def test_crashed_worker_process_is_replaced_and_its_episode_retried(tmp_path):

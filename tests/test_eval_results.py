@@ -67,6 +67,23 @@ def test_summary_in_table_order_with_tokens():
     assert rows == ["| **Average** | 0.67 |", "| **No. Token** | 20 |", "| Task 1 | 0.50 |", "| Task 2 | 1.00 |"]
 
 
+def test_summary_adds_up_cpu_seconds_only_when_every_invocation_recorded_them():
+    tasks = [{"task_num": 1, "task": "a", "instruction": "do a"}]
+    finals = [_record("a", 0, True)]
+
+    def summary(runs):
+        return build_summary("libero_goal", tasks, finals, runs, {"label": "orc"}, planned=1)
+
+    first = {"eval_s": 10.0, "env_steps": 9, "cpu_s": 3600.0}
+    both = summary([first, {"eval_s": 5.0, "env_steps": 3, "cpu_s": 1800.0}])
+    assert both["overall"]["cpu_s"] == 5400.0
+    assert "(1.50 CPU hours: the evaluator and its workers)" in summary_markdown(both)
+    # a Ray invocation (None) or one written before runs recorded it (absent): the total is unknown
+    for other in ({"eval_s": 5.0, "env_steps": 3, "cpu_s": None}, {"eval_s": 5.0, "env_steps": 3}):
+        mixed = summary([first, other])
+        assert mixed["overall"]["cpu_s"] is None and "CPU hours" not in summary_markdown(mixed)
+
+
 class _ScriptedWorker:
     """A stand-in worker process for the scheduler: answers jobs at once, erring or dying on cue."""
 

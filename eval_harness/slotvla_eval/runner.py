@@ -9,6 +9,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+from slotvla.cpu_time import process_cpu_s
 from slotvla.libero.env import parse_task_list, suite_tasks, table_order
 from slotvla.libero.protocol import check_suite
 from slotvla_eval.config import EvalConfig, WorkerConfig
@@ -77,7 +78,7 @@ def run_eval(cfg: EvalConfig, make_worker: Callable[[int], object] | None = None
         log.append(record)
         progress.update(record, final)
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), process_cpu_s()
     scheduler = Scheduler(make_worker, min(cfg.workers, max(1, len(todo))), worker_cfg.inflight, todo,
                           on_record)
     try:
@@ -86,9 +87,11 @@ def run_eval(cfg: EvalConfig, make_worker: Callable[[int], object] | None = None
     finally:
         progress.close()
         eval_s = time.perf_counter() - t0
+        # this process and the local workers it joined; Ray actors run elsewhere, so a Ray run has none
+        cpu_s = None if cfg.ray_address else round(process_cpu_s() - cpu0, 1)
         if todo:
             log.add_run({"started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(time.time() - eval_s)),
-                         "eval_s": round(eval_s, 3), "env_steps": progress.env_steps,
+                         "eval_s": round(eval_s, 3), "cpu_s": cpu_s, "env_steps": progress.env_steps,
                          "episodes": progress.finished, "workers": cfg.workers,
                          "backend": "ray" if cfg.ray_address else "local"})
 

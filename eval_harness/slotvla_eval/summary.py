@@ -49,6 +49,9 @@ def build_summary(suite: str, tasks: list[dict], finals: list[dict], runs: list[
     eval_s = sum(r["eval_s"] for r in runs)
     env_steps = sum(r["env_steps"] for r in runs)
     overall["eval_s"] = round(eval_s, 2)
+    # known only when every invocation recorded it (local workers; not Ray, not runs written before it)
+    cpu = [r.get("cpu_s") for r in runs]
+    overall["cpu_s"] = round(sum(cpu), 1) if cpu and None not in cpu else None
     overall["env_steps"] = env_steps
     overall["env_steps_per_s"] = round(env_steps / eval_s, 2) if eval_s > 0 else None
     if overall["visual_tokens_per_step"] is None and policy.get("visual_tokens_per_step") is not None:
@@ -64,6 +67,11 @@ def build_summary(suite: str, tasks: list[dict], finals: list[dict], runs: list[
 
 def _fmt(x, digits: int = 2) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
+
+
+def _cpu_hours(overall: dict) -> str:
+    cpu_s = overall.get("cpu_s")
+    return "" if cpu_s is None else f" ({cpu_s / 3600:.2f} CPU hours: the evaluator and its workers)"
 
 
 def summary_markdown(summary: dict) -> str:
@@ -87,7 +95,7 @@ def summary_markdown(summary: dict) -> str:
         "",
         f"Episodes {o['episodes']} of {summary['planned_episodes']} planned, {o['successes']} successes, "
         f"{o['errors']} errors, {o['restarted']} restarts after a lost server session. "
-        f"Evaluation {_fmt(o['eval_s'], 1)} s over {summary['runs']} invocation(s), "
+        f"Evaluation {_fmt(o['eval_s'], 1)} s over {summary['runs']} invocation(s){_cpu_hours(o)}, "
         f"{_fmt(o['env_steps_per_s'], 1)} env steps/s; policy latency p50 "
         f"{_fmt(o['policy_latency_ms']['p50'])} ms, p99 {_fmt(o['policy_latency_ms']['p99'])} ms.",
         "",

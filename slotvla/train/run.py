@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from slotvla.cpu_time import process_cpu_s
 from slotvla.model.slotvla import SlotVLA
 
 
@@ -138,15 +139,6 @@ def proprio_statistics(dataset, floor: float = 1e-3) -> tuple[tuple[float, ...],
     return tuple(float(x) for x in mean), tuple(float(x) for x in std)
 
 
-def _cpu_s() -> float:
-    """CPU seconds (user + system) of this process's threads and of its finished children (data-loader
-    workers): what a run costs on a shared machine, where wall time also counts the neighbours."""
-    import resource
-
-    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
-
-
 def _episode_count(dataset) -> int | str:
     for name in ("num_episodes", "episodes"):
         v = getattr(dataset, name, None)
@@ -176,7 +168,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
     from slotvla.train.losses import Stage1Weights
     from slotvla.train.trainer import TrainConfig, fit
 
-    cpu_at_start = _cpu_s()
+    cpu_at_start = process_cpu_s()
     runtime = setup_runtime(req.device)
     if runtime.device.type == "cpu":
         # One thread unless asked: on this project's shared 2-core machine two intra-op threads made a
@@ -242,7 +234,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
         extra_state=extra,
         metrics=metrics,
     )
-    cpu_s = _cpu_s() - cpu_at_start
+    cpu_s = process_cpu_s() - cpu_at_start
     quality = None
     if req.stage == 1 and result.end_step == req.steps and runtime.is_main:
         quality = _quality(model, objective, req, runtime.device, collate)
