@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slotvla.libero.goals import OpenDrawer, PickPlace, TurnOn, UnsupportedTask, plan_from_goal
+from slotvla.libero.goals import Close, OpenDrawer, PickPlace, TurnOn, UnsupportedTask, plan_from_goal, step_predicate
 
 
 def test_plan_from_goal_reads_libero_predicates():
@@ -16,6 +16,25 @@ def test_plan_from_goal_reads_libero_predicates():
     assert plan_from_goal([["turnon", "flat_stove_1"]]) == [TurnOn("flat_stove_1")]
     with pytest.raises(UnsupportedTask, match="predicate"):
         plan_from_goal([["stack", "a", "b", "c"]])
+
+
+def test_plan_from_goal_puts_every_close_after_what_goes_inside():
+    # libero_10 writes the close first: "(And (Close white_cabinet_1_bottom_region) (In akita_black_bowl_1 ...))"
+    drawer = "white_cabinet_1_bottom_region"
+    plan = plan_from_goal([["Close", drawer], ["In", "akita_black_bowl_1", drawer]])
+    assert plan == [PickPlace("akita_black_bowl_1", drawer, "in"), Close(drawer)]
+    plan = plan_from_goal([["In", "white_yellow_mug_1", "microwave_1_heating_region"], ["Close", "microwave_1"]])
+    assert plan[-1] == Close("microwave_1")
+    # two sub-goals of one kind keep the BDDL's order; a knob keeps its place among them
+    stove = "flat_stove_1_cook_region"
+    plan = plan_from_goal([["On", "moka_pot_1", stove], ["On", "moka_pot_2", stove], ["Turnon", "flat_stove_1"]])
+    assert plan == [PickPlace("moka_pot_1", stove, "on"), PickPlace("moka_pot_2", stove, "on"), TurnOn("flat_stove_1")]
+
+
+def test_step_predicate_is_the_goal_predicate_it_came_from():
+    goal = [["on", "porcelain_mug_1", "plate_1"], ["close", "microwave_1"], ["open", "cabinet_1_top_region"],
+            ["turnon", "flat_stove_1"], ["in", "black_book_1", "desk_caddy_1_back_contain_region"]]
+    assert sorted(step_predicate(s) for s in plan_from_goal(goal)) == sorted(goal)
 
 
 @pytest.mark.sim

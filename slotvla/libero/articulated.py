@@ -329,6 +329,8 @@ class Drawer:
         back = min(float(np.dot(c, self.opening)) for c in (bar.lo, bar.hi))
         lateral = bar.center - np.dot(bar.center, self.opening) * self.opening
         self._hook0 = np.r_[(lateral + self.opening * (back - 0.006))[:2], bar.hi[2]]  # over the bar's back edge
+        front = max(float(np.dot(c, self.opening)) for c in (bar.lo, bar.hi))
+        self._bar_front0 = np.r_[(lateral + self.opening * front)[:2], bar.center[2]]
         self._body0 = np.array(data.xpos[self._body])
 
     @classmethod
@@ -357,6 +359,15 @@ class Drawer:
         """Height of the drawer's highest wall, as it is now (m)."""
         return float(self.scene.geom_box(self._geoms).hi[2])
 
+    def bar_front(self) -> np.ndarray:
+        """(3,) the middle of the handle bar's front face, as the drawer is now."""
+        moved = np.array(self.scene.sim.data.xpos[self._body]) - self._body0
+        return self._bar_front0 + moved
+
+    def closed(self) -> bool:
+        """LIBERO's `Close`: the joint at or past its closed end (zero), with a millimetre to spare."""
+        return self._sign * self.scene.joint_qpos(self.joint) < -0.001
+
     def hook_point(self) -> np.ndarray:
         """(3,) where the fingertips go: just behind the bar's back edge at its top, as the drawer is now."""
         moved = np.array(self.scene.sim.data.xpos[self._body]) - self._body0
@@ -374,3 +385,119 @@ def nearer_closing(hand: Hand, approach: np.ndarray, closing: np.ndarray) -> np.
     angles = [np.linalg.norm(axis_angle(hand_rotation(hand.closing_local, s * closing, approach) @ home.T))
               for s in (1.0, -1.0)]
     return closing if angles[0] <= angles[1] else -closing
+
+
+# --- closing -----------------------------------------------------------------------------------------
+CLOSE_PUSH_SPEED = 0.5  # of full speed, for a drawer's damped slide and a door's swing
+CLOSE_LEAD = 0.03  # m: each step aims this far past the fingertips along the push
+DOOR_LEAD = 0.3  # rad: the fingertips aim this far ahead of the door's current angle
+
+
+def close_drawer(expert, drawer: Drawer) -> Iterator[np.ndarray]:
+    """Push an open drawer shut with the closed fingertips on the front of its handle bar, hand pointing
+    down, along the slide axis until LIBERO's `Close` holds (the joint past zero, at its stop)."""
+    sc, cfg = expert.scene, expert.config
+    expert.phase = f"close {drawer.joint}"
+    o = drawer.opening
+    across = np.r_[-o[1], o[0]]  # the fingers close along the bar, so their broad pads face it
+    tip = drawer.bar_front()  # (3,) middle of the bar's front face
+    z = tip[2] + FINGERTIP_BELOW_SITE
+    start = tip[:2] + o[:2] * 0.04
+    yield from expert.hand.move(np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], drawer.top() + 0.08)], CLOSE, across,
+                                tol=0.03)
+    yield from expert.hand.move(np.r_[start, drawer.top() + 0.06], CLOSE, across)
+    yield from expert.hand.move(np.r_[start, z], CLOSE, across, tol=0.006)
+    pushed: list[float] = []
+    for _ in range(cfg.waypoint_steps * 2):
+        pushed.append(drawer.opened())
+        if drawer.closed():
+            break
+        if len(pushed) > 30 and pushed[-31] - pushed[-1] < 0.003:  # blocked
+            break
+        aim = drawer.bar_front()[:2] + o[:2] * 0.01 - o[:2] * CLOSE_LEAD
+        yield _slow(expert.hand.toward(np.r_[aim, z], CLOSE, across), CLOSE_PUSH_SPEED)
+    yield from expert.hand.move(sc.eef_pos() + np.r_[o[:2] * 0.04, 0.06], CLOSE, across, tol=0.02)
+
+
+def close_door(expert, door: Door) -> Iterator[np.ndarray]:
+    """Swing a hinged door shut by pushing its outer face, near its free edge, round the hinge.
+
+    Like the knob: the closed fingertips stand behind the door (on the side it must move away from) at
+    its middle height and each step aim at the contact point turned a little ahead of the door's angle,
+    so they follow the door round until LIBERO's `Close` holds."""
+    sc, cfg = expert.scene, expert.config
+    expert.phase = f"close {door.fixture}"
+    radial = door.radial_dir(0.0)
+    yield from expert.hand.move(np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], door.top + 0.06)], CLOSE, radial,
+                                tol=0.03)
+    start = door.contact_point(0.0)
+    yield from expert.hand.move(np.r_[start, door.top + 0.04], CLOSE, radial)
+    yield from expert.hand.move(np.r_[start, door.push_z], CLOSE, radial, tol=0.01)
+    q0 = door.angle()
+    for _ in range(cfg.waypoint_steps * 2):
+        if door.closed():
+            break
+        turned = door.angle() - q0
+        aim = door.contact_point(turned + DOOR_LEAD)
+        yield _slow(expert.hand.toward(np.r_[aim, door.push_z], CLOSE, door.radial_dir(turned + DOOR_LEAD)),
+                    CLOSE_PUSH_SPEED)
+    yield from expert.hand.move(sc.eef_pos() + np.r_[0, 0, 0.06], CLOSE, None, tol=0.02)
+
+
+class Door:
+    """A fixture's hinged door (e.g. a microwave's): its vertical hinge, its free edge, how far it is shut."""
+
+    def __init__(self, scene, fixture: str, joint: str, close_at: float):
+        import mujoco
+
+        self.scene, self.fixture, self.joint, self.close_at = scene, fixture, joint, close_at
+        model, data = scene.mj_model, scene.sim.data
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)
+        body = int(model.jnt_bodyid[j])
+        self.axis = np.asarray(data.xmat[body]).reshape(3, 3) @ np.asarray(model.jnt_axis[j])
+        if abs(self.axis[2]) < 0.9:
+            raise UnsupportedTask(f"door joint {joint!r} of {fixture!r} is not vertical (axis {self.axis.round(2)})")
+        self.anchor = np.array(data.xanchor[j])
+        from slotvla.libero.scene import _subtree
+
+        sub = _subtree(np.asarray(model.body_parentid), body)
+        geoms = np.flatnonzero(np.isin(np.asarray(model.geom_bodyid), sub))
+        geoms = geoms[np.asarray(model.geom_contype)[geoms] != 0]
+        box = scene.geom_box(geoms)
+        self.top = float(box.hi[2])
+        self.push_z = float(box.lo[2] + box.hi[2]) / 2 + FINGERTIP_BELOW_SITE
+        # The free edge: the door's farthest corner from the hinge, in the plane.
+        corners = np.array([[x, y] for x in (box.lo[0], box.hi[0]) for y in (box.lo[1], box.hi[1])])
+        radial = box.center[:2] - self.anchor[:2]
+        self._radial0 = radial / (np.linalg.norm(radial) + 1e-9)
+        reach = float(max(np.dot(c - self.anchor[:2], self._radial0) for c in corners))
+        self._push_radius = 0.75 * reach
+        self._q0 = self.angle()
+
+    @classmethod
+    def of(cls, scene, fixture: str) -> Door:
+        """The door of `fixture`, its only hinge joint with a LIBERO close range."""
+        env = scene.env
+        try:
+            obj = env.get_object(fixture)
+        except Exception:  # LIBERO raises its own errors for unknown names
+            obj = None
+        ranges = None if obj is None else obj.object_properties.get("articulation", {}).get("default_close_ranges")
+        joints = [j for j in getattr(obj, "joints", []) if j.startswith(fixture)]
+        if ranges is None or len(joints) != 1:
+            raise UnsupportedTask(f"{fixture!r} has neither a drawer region nor a single door joint with a close range")
+        return cls(scene, fixture, joints[0], float(min(ranges)))
+
+    def angle(self) -> float:
+        return self.scene.joint_qpos(self.joint)
+
+    def closed(self) -> bool:
+        return self.angle() > self.close_at + 0.002
+
+    def radial_dir(self, turned: float) -> np.ndarray:
+        """(2,) unit vector from the hinge toward the free edge after turning by `turned` rad."""
+        return rotate2(self._radial0, turned * np.sign(self.axis[2]))
+
+    def contact_point(self, turned: float) -> np.ndarray:
+        """(2,) grip-site xy behind the door's face, after the door turned by `turned` rad from the start."""
+        return knob_contact(self.anchor[:2], self.radial_dir(turned), self._push_radius, 0.03, np.sign(self.axis[2]))

@@ -21,14 +21,37 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from slotvla.libero.articulated import Drawer, Knob, nudge, nudge_shift, open_drawer, push_to_region, turn_on_knob
-from slotvla.libero.goals import OpenDrawer, PickPlace, Step, TurnOn, UnsupportedTask, plan_from_goal
+from slotvla.libero.articulated import (
+    Door,
+    Drawer,
+    Knob,
+    close_door,
+    close_drawer,
+    nudge,
+    nudge_shift,
+    open_drawer,
+    push_to_region,
+    turn_on_knob,
+)
+from slotvla.libero.goals import (
+    Close,
+    OpenDrawer,
+    PickPlace,
+    Step,
+    TurnOn,
+    UnsupportedTask,
+    plan_from_goal,
+    step_predicate,
+)
 from slotvla.libero.motion import CLOSE, OPEN, ExpertConfig, Hand
 from slotvla.libero.scene import Scene
 
 __all__ = ["ExpertConfig", "ScriptedExpert", "UnsupportedTask"]
 
 MAX_GRASP_WIDTH = 0.075  # the Panda's fingers open to about 8 cm
+HANDLE_BAND = 0.035  # a handle's top is within this of its object's top (m)
+SPREAD = 0.1  # m between the bodies of objects put side by side on one region
+HANDLE_DEPTH = 0.015  # the fingers close this far below a handle's top
 
 
 class ScriptedExpert:
@@ -43,6 +66,7 @@ class ScriptedExpert:
         self.scene = Scene(env)
         self._skills: Iterator[np.ndarray] | None = None
         self._push: set[PickPlace] = set()  # steps whose object is pushed, not carried
+        self._by_handle: set[str] = set()  # objects too wide to grasp whole, grasped by their handle
         self.hand: Hand | None = None  # made at `reset`, from the scene in its initial state
         self.phase = "idle"
 
@@ -56,23 +80,28 @@ class ScriptedExpert:
                 raise UnsupportedTask(f"task {task.name!r}: object {step.obj!r} has no body to grasp")
         expert = cls(env, plan, config)
         for step in plan:
-            if isinstance(step, PickPlace) and "bowl" not in step.obj:
+            if isinstance(step, PickPlace) and not _rim_grasped(step.obj):
                 ext, rot = expert.scene.local_extents(step.obj)
                 widths = [2 * ext[i] for i in range(3) if abs(rot[2, i]) < 0.7]
                 if widths and min(widths) > MAX_GRASP_WIDTH:
-                    if not (step.relation == "on" and _is_table_region(step.target)):
+                    if step.relation == "on" and _is_table_region(step.target):
+                        expert._push.add(step)  # too wide to grasp: slid along the table instead
+                    elif expert._handle(step.obj) is not None:
+                        expert._by_handle.add(step.obj)  # too wide for the fingers, but it has a handle
+                    else:
                         raise UnsupportedTask(
                             f"task {task.name!r}: {step.obj!r} is {min(widths):.2f} m across at its narrowest, "
-                            f"wider than the open gripper ({MAX_GRASP_WIDTH} m), and {step.target!r} is not a "
-                            "table region it could be pushed to"
+                            f"wider than the open gripper ({MAX_GRASP_WIDTH} m), has no handle, and "
+                            f"{step.target!r} is not a table region it could be pushed to"
                         )
-                    expert._push.add(step)  # too wide to grasp: slid along the table instead
             if isinstance(step, TurnOn):
                 Knob.of(expert.scene, step.fixture)  # raises UnsupportedTask for a fixture without a knob
             if isinstance(step, OpenDrawer):
                 Drawer.of(expert.scene, step.region)  # likewise for a region without a drawer joint
             if isinstance(step, PickPlace) and _is_drawer_region(step.target):
                 Drawer.of(expert.scene, step.target)
+            if isinstance(step, Close):
+                expert._closer(step)  # raises UnsupportedTask for a target with neither a drawer nor a door
         return expert
 
     def reset(self, obs=None) -> None:
@@ -80,6 +109,7 @@ class ScriptedExpert:
         self.scene = Scene(self.env)
         self.hand = Hand(self.scene, self.config)
         self._skills = self._run_plan()
+        self._spread: dict[str, np.ndarray] = {}
         self.phase = "start"
 
     def act(self, obs=None) -> np.ndarray:
@@ -90,18 +120,41 @@ class ScriptedExpert:
 
     # --- plan ------------------------------------------------------------------------------------
     def _run_plan(self) -> Iterator[np.ndarray]:
-        for step in self.plan:
-            if step in self._push:
-                yield from push_to_region(self, step)
-            elif isinstance(step, PickPlace):
-                yield from self._pick_place(step)
-            elif isinstance(step, OpenDrawer):
-                yield from self._open_drawer(step)
-            elif isinstance(step, TurnOn):
-                yield from self._turn_on(step)
+        # Each step is checked with LIBERO's own predicate before it starts: a step already true is
+        # skipped (the first object's place can knock the second in, a stove can start on).
+        # A later step can undo an earlier one (the second pot knocks the first off), so the plan is gone
+        # through again while time is left.
+        for _ in range(self.config.step_tries):
+            for step in self.plan:
+                if not self.holds(step):
+                    yield from self._run_step(step)
+            if all(self.holds(step) for step in self.plan):
+                break
         self.phase = "done"
         while True:
             yield self.hand.hold(OPEN)
+
+    def _run_step(self, step: Step) -> Iterator[np.ndarray]:
+        if step in self._push:
+            yield from push_to_region(self, step)
+        elif isinstance(step, PickPlace):
+            yield from self._pick_place(step)
+        elif isinstance(step, OpenDrawer):
+            yield from self._open_drawer(step)
+        elif isinstance(step, TurnOn):
+            yield from self._turn_on(step)
+        elif isinstance(step, Close):
+            yield from self._closer(step)
+
+    def holds(self, step: Step) -> bool:
+        """Whether the step's BDDL predicate holds now, by LIBERO's own check."""
+        return bool(self.scene.env._eval_predicate(step_predicate(step)))
+
+    def _closer(self, step: Close) -> Iterator[np.ndarray]:
+        """The skill that shuts `step.target`: a drawer by its region site, a hinged door by its fixture."""
+        if _is_drawer_region(step.target):
+            return close_drawer(self, Drawer.of(self.scene, step.target))
+        return close_door(self, Door.of(self.scene, step.target))
 
     # --- skills ----------------------------------------------------------------------------------
     def _pick_place(self, step: PickPlace) -> Iterator[np.ndarray]:
@@ -110,7 +163,7 @@ class ScriptedExpert:
             # object out from under it first (planned with the drawer looked at as if open).
             drawer = Drawer.of(self.scene, step.target)
             with self.scene.joint_at(drawer.joint, drawer.open_qpos):
-                shift = nudge_shift(self, step.obj) if "bowl" in step.obj else None
+                shift = nudge_shift(self, step.obj) if _rim_grasped(step.obj) else None
             if shift is not None and np.any(shift):
                 yield from nudge(self, step.obj, shift)
             yield from self._open_drawer(OpenDrawer(step.target))
@@ -126,6 +179,9 @@ class ScriptedExpert:
         box = sc.box(obj)
         grasp_xy, closing = self._grasp_xy_and_axis(obj, box)
         grasp_z = max(box.hi[2] - cfg.grasp_depth, box.lo[2] + cfg.floor_clearance)
+        if obj in self._by_handle:
+            handle = sc.geom_box(np.array([self._handle(obj)]))
+            grasp_z = float(handle.hi[2]) - HANDLE_DEPTH
         above = max(box.hi[2] + cfg.approach_height, sc.eef_pos()[2])
         yield from self.hand.move(np.r_[sc.eef_pos()[:2], above], OPEN, closing, tol=0.03)
         yield from self.hand.move(np.r_[grasp_xy, above], OPEN, closing)
@@ -182,9 +238,14 @@ class ScriptedExpert:
     def _grasp_xy_and_axis(self, obj: str, box) -> tuple[np.ndarray, np.ndarray]:
         """Where to put the fingers (xy) and along which horizontal axis they close."""
         sc = self.scene
-        if "bowl" in obj:
-            # A bowl is grasped by its rim: one finger inside, one outside, closing along the radius.
+        if _rim_grasped(obj):
+            # A bowl or a mug is grasped by its rim: one finger inside, one outside, closing along the radius.
             return self._rim_grasp(obj, box)
+        if obj in self._by_handle:
+            # Fingers either side of the handle, closing across the line from the body's middle to it.
+            handle = sc.geom_box(np.array([self._handle(obj)]))
+            radial = handle.center[:2] - box.center[:2]
+            return handle.center[:2], np.array([-radial[1], radial[0]]) / (np.linalg.norm(radial) + 1e-9)
         ext, rot = sc.local_extents(obj)
         horizontal = [i for i in range(3) if abs(rot[2, i]) < 0.7]
         if not horizontal:
@@ -192,6 +253,21 @@ class ScriptedExpert:
         i = min(horizontal, key=lambda k: ext[k])
         axis = rot[:2, i] / (np.linalg.norm(rot[:2, i]) + 1e-9)
         return box.center[:2], axis
+
+    def _handle(self, obj: str) -> int | None:
+        """The geom of `obj` to grasp it by when it is too wide: of the solid geoms whose top is within
+        HANDLE_BAND of the object's top, the one standing farthest out from the middle (a moka pot's
+        handle: its spout stands out less), if it is narrow enough for the fingers."""
+        sc = self.scene
+        geoms = sc._geoms[obj]
+        geoms = geoms[np.asarray(sc.mj_model.geom_contype)[geoms] != 0]
+        box = sc.box(obj)
+        boxes = {int(g): sc.geom_box(np.array([g])) for g in geoms}
+        upper = {g: b for g, b in boxes.items() if b.hi[2] > box.hi[2] - HANDLE_BAND}
+        if not upper:
+            return None
+        g = max(upper, key=lambda k: np.linalg.norm(upper[k].center[:2] - box.center[:2]))
+        return g if min(upper[g].size[:2]) < MAX_GRASP_WIDTH / 2 else None
 
     def _rim_grasp(self, obj: str, box) -> tuple[np.ndarray, np.ndarray]:
         """The rim point to grasp and the radial closing axis: the side nearest the hand whose outer
@@ -210,6 +286,17 @@ class ScriptedExpert:
         if sc.has_body(name):
             return sc.body_pos(name)[:2], float(sc.box(name).hi[2])
         pos = sc.site_pos(name)
+        shared = [s for s in self.plan if isinstance(s, PickPlace) and s.target == name and s.relation == "on"]
+        if len(shared) > 1 and step in shared:
+            # Several objects on one region (two moka pots on the stove): side by side across the first
+            # one's long axis, SPREAD apart, rather than all on the region's middle.
+            if name not in self._spread:
+                ext, rot = sc.local_extents(shared[0].obj)
+                horizontal = [i for i in range(3) if abs(rot[2, i]) < 0.7]
+                long = rot[:2, max(horizontal, key=lambda k: ext[k])]
+                self._spread[name] = np.array([-long[1], long[0]]) / (np.linalg.norm(long) + 1e-9)
+            k = shared.index(step) - (len(shared) - 1) / 2
+            return pos[:2] + self._spread[name] * k * SPREAD, float(pos[2])
         if _is_drawer_region(name):  # the drawer's walls, not the region's middle: the carried object clears them
             return pos[:2], Drawer.of(sc, name).top()
         owner = next((b for b in sorted(sc.env.obj_body_id, key=len, reverse=True) if name.startswith(b)), None)
@@ -219,6 +306,11 @@ class ScriptedExpert:
 
     def _drawer_open(self, region: str) -> bool:
         return bool(self.scene.object_state(region).is_open())
+
+
+def _rim_grasped(obj: str) -> bool:
+    """Bowls and mugs are grasped by the rim (one finger inside): their walls are thin, their tops open."""
+    return "bowl" in obj or "mug" in obj
 
 
 def _is_drawer_region(name: str) -> bool:
