@@ -390,23 +390,30 @@ def nearer_closing(hand: Hand, approach: np.ndarray, closing: np.ndarray) -> np.
 # --- closing -----------------------------------------------------------------------------------------
 CLOSE_PUSH_SPEED = 0.5  # of full speed, for a drawer's damped slide and a door's swing
 CLOSE_LEAD = 0.03  # m: each step aims this far past the fingertips along the push
+CLOSE_PITCH = np.deg2rad(40)  # the hand points into the cabinet and this far down to push a drawer shut
 DOOR_LEAD = 0.3  # rad: the fingertips aim this far ahead of the door's current angle
 
 
 def close_drawer(expert, drawer: Drawer) -> Iterator[np.ndarray]:
-    """Push an open drawer shut with the closed fingertips on the front of its handle bar, hand pointing
-    down, along the slide axis until LIBERO's `Close` holds (the joint past zero, at its stop)."""
+    """Push an open drawer shut with the closed fingertips on the front of its handle bar, along the slide
+    axis, until LIBERO's `Close` holds (the joint past zero, at its stop).
+
+    A hand pointing straight down runs its back into the cabinet's front (the next drawer's handle) 4 cm
+    before the drawer is shut (seen in the sim), so, as for opening, the hand points into the cabinet,
+    tilted CLOSE_PITCH down, fingertips first, and stays in front of and above the bar."""
     sc, cfg = expert.scene, expert.config
     expert.phase = f"close {drawer.joint}"
     o = drawer.opening
-    across = np.r_[-o[1], o[0]]  # the fingers close along the bar, so their broad pads face it
-    tip = drawer.bar_front()  # (3,) middle of the bar's front face
-    z = tip[2] + FINGERTIP_BELOW_SITE
-    start = tip[:2] + o[:2] * 0.04
-    yield from expert.hand.move(np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], drawer.top() + 0.08)], CLOSE, across,
-                                tol=0.03)
-    yield from expert.hand.move(np.r_[start, drawer.top() + 0.06], CLOSE, across)
-    yield from expert.hand.move(np.r_[start, z], CLOSE, across, tol=0.006)
+    approach = -o * np.cos(CLOSE_PITCH) + np.r_[0, 0, -1.0] * np.sin(CLOSE_PITCH)
+    closing = nearer_closing(expert.hand, approach, np.r_[-o[1], o[0], 0.0])
+    site_from_tip = -approach * FINGERTIP_BELOW_SITE
+    lift = np.r_[sc.eef_pos()[:2], max(sc.eef_pos()[2], drawer.top() + 0.08)]
+    yield from expert.hand.move_pose(lift, DOWN, closing, tol=0.03, rot_tol=0.6)
+    front = drawer.bar_front() + site_from_tip + o * 0.08 + np.r_[0, 0, 0.03]
+    # over the front first, at the lifted height: the straight way down crosses the drawer's front wall
+    yield from expert.hand.move_pose(np.r_[front[:2], lift[2]], approach, closing, tol=0.03, rot_tol=0.3)
+    yield from expert.hand.move_pose(front, approach, closing, tol=0.02, rot_tol=0.15)
+    yield from expert.hand.move_pose(drawer.bar_front() + site_from_tip + o * 0.01, approach, closing, tol=0.008)
     pushed: list[float] = []
     for _ in range(cfg.waypoint_steps * 2):
         pushed.append(drawer.opened())
@@ -414,9 +421,9 @@ def close_drawer(expert, drawer: Drawer) -> Iterator[np.ndarray]:
             break
         if len(pushed) > 30 and pushed[-31] - pushed[-1] < 0.003:  # blocked
             break
-        aim = drawer.bar_front()[:2] + o[:2] * 0.01 - o[:2] * CLOSE_LEAD
-        yield _slow(expert.hand.toward(np.r_[aim, z], CLOSE, across), CLOSE_PUSH_SPEED)
-    yield from expert.hand.move(sc.eef_pos() + np.r_[o[:2] * 0.04, 0.06], CLOSE, across, tol=0.02)
+        aim = drawer.bar_front() + site_from_tip - o * CLOSE_LEAD
+        yield _slow(expert.hand.toward_pose(aim, approach, closing), CLOSE_PUSH_SPEED)
+    yield from expert.hand.move_pose(sc.eef_pos() + o * 0.05 + np.r_[0, 0, 0.04], approach, closing, tol=0.02)
 
 
 def close_door(expert, door: Door) -> Iterator[np.ndarray]:
