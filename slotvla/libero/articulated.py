@@ -469,8 +469,11 @@ class Door:
 
         sub = _subtree(np.asarray(model.body_parentid), body)
         geoms = np.flatnonzero(np.isin(np.asarray(model.geom_bodyid), sub))
-        geoms = geoms[np.asarray(model.geom_contype)[geoms] != 0]
-        box = scene.geom_box(geoms)
+        # a microwave's door collides through conaffinity alone (contype 0)
+        solid = (np.asarray(model.geom_contype)[geoms] != 0) | (np.asarray(model.geom_conaffinity)[geoms] != 0)
+        if not solid.any():
+            raise UnsupportedTask(f"door joint {joint!r} of {fixture!r} moves no solid geom")
+        box = scene.geom_box(geoms[solid])
         self.top = float(box.hi[2])
         self.push_z = float(box.lo[2] + box.hi[2]) / 2 + FINGERTIP_BELOW_SITE
         # The free edge: the door's farthest corner from the hinge, in the plane.

@@ -94,6 +94,12 @@ class ScriptedExpert:
                             f"wider than the open gripper ({MAX_GRASP_WIDTH} m), has no handle, and "
                             f"{step.target!r} is not a table region it could be pushed to"
                         )
+            if isinstance(step, PickPlace) and step.relation == "in" and _door_owner(expert.scene, step.target):
+                raise UnsupportedTask(
+                    f"task {task.name!r}: {step.obj!r} into {step.target!r} is not scripted: that region is behind "
+                    f"a hinged door, and the hand, which holds objects from above, does not fit through the opening "
+                    "with one (the door itself is closed by close_door)"
+                )
             if isinstance(step, TurnOn):
                 Knob.of(expert.scene, step.fixture)  # raises UnsupportedTask for a fixture without a knob
             if isinstance(step, OpenDrawer):
@@ -306,6 +312,19 @@ class ScriptedExpert:
 
     def _drawer_open(self, region: str) -> bool:
         return bool(self.scene.object_state(region).is_open())
+
+
+def _door_owner(scene, region: str) -> bool:
+    """Whether the region site `region` belongs to a fixture with a hinged door (a microwave's heating region)."""
+    site = scene.env.object_sites_dict.get(region)
+    parent = getattr(site, "parent_name", None)
+    if not parent:
+        return False
+    try:
+        Door.of(scene, parent)
+    except UnsupportedTask:
+        return False
+    return True
 
 
 def _rim_grasped(obj: str) -> bool:
