@@ -412,7 +412,8 @@ def close_drawer(expert, drawer: Drawer) -> Iterator[np.ndarray]:
     front = drawer.bar_front() + site_from_tip + o * 0.08 + np.r_[0, 0, 0.03]
     # over the front first, at the lifted height: the straight way down crosses the drawer's front wall
     yield from expert.hand.move_pose(np.r_[front[:2], lift[2]], approach, closing, tol=0.03, rot_tol=0.3)
-    yield from expert.hand.move_pose(front, approach, closing, tol=0.02, rot_tol=0.15)
+    # a staging point only: the arm can stall 5 cm above it, tilted that far out (seen in the sim)
+    yield from expert.hand.move_pose(front, approach, closing, tol=0.07, rot_tol=0.15)
     yield from expert.hand.move_pose(drawer.bar_front() + site_from_tip + o * 0.01, approach, closing, tol=0.008)
     pushed: list[float] = []
     for _ in range(cfg.waypoint_steps * 2):

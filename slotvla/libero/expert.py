@@ -50,6 +50,7 @@ __all__ = ["ExpertConfig", "ScriptedExpert", "UnsupportedTask"]
 
 MAX_GRASP_WIDTH = 0.075  # the Panda's fingers open to about 8 cm
 HANDLE_BAND = 0.035  # a handle's top is within this of its object's top (m)
+DRAWER_PLACE_INSET = 0.045  # m: an object put in a drawer goes this far inside the region's front edge
 SPREAD = 0.1  # m between the bodies of objects put side by side on one region
 HANDLE_DEPTH = 0.015  # the fingers close this far below a handle's top
 
@@ -67,6 +68,7 @@ class ScriptedExpert:
         self._skills: Iterator[np.ndarray] | None = None
         self._push: set[PickPlace] = set()  # steps whose object is pushed, not carried
         self._by_handle: set[str] = set()  # objects too wide to grasp whole, grasped by their handle
+        self._spread: dict[str, np.ndarray] = {}  # per shared region, the axis its objects stand along
         self.hand: Hand | None = None  # made at `reset`, from the scene in its initial state
         self.phase = "idle"
 
@@ -115,7 +117,7 @@ class ScriptedExpert:
         self.scene = Scene(self.env)
         self.hand = Hand(self.scene, self.config)
         self._skills = self._run_plan()
-        self._spread: dict[str, np.ndarray] = {}
+        self._spread = {}
         self.phase = "start"
 
     def act(self, obs=None) -> np.ndarray:
@@ -304,7 +306,11 @@ class ScriptedExpert:
             k = shared.index(step) - (len(shared) - 1) / 2
             return pos[:2] + self._spread[name] * k * SPREAD, float(pos[2])
         if _is_drawer_region(name):  # the drawer's walls, not the region's middle: the carried object clears them
-            return pos[:2], Drawer.of(sc, name).top()
+            drawer = Drawer.of(sc, name)
+            # Toward the drawer's front: an open drawer's middle can lie under the cabinet's next drawer,
+            # which the hand above the object runs into (a bottom drawer's place then stalls for seconds).
+            half = float(np.abs(sc.site_size(name)[:2]) @ np.abs(drawer.opening[:2]))
+            return pos[:2] + drawer.opening[:2] * max(0.0, half - DRAWER_PLACE_INSET), drawer.top()
         owner = next((b for b in sorted(sc.env.obj_body_id, key=len, reverse=True) if name.startswith(b)), None)
         if owner is not None and name.endswith("contain_region"):
             return pos[:2], float(sc.box(owner).hi[2])

@@ -38,7 +38,7 @@ class ExpertConfig:
     release_height: float = 0.02  # release when the object's bottom is this far above the target
     waypoint_steps: int = 120  # give up on a waypoint after this many steps
     retries: int = 2
-    step_tries: int = 2  # a plan step whose predicate does not hold after it ran is run again, once
+    step_tries: int = 2  # passes through the plan, each running the steps whose predicate does not hold
 
 
 class Hand:
