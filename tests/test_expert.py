@@ -75,3 +75,64 @@ def test_expert_hooks_the_middle_drawer_open_from_its_first_initial_state():
     assert episode.success, f"drawer {opened:.3f} m out after {episode.steps} steps (LIBERO's Open needs 0.14)"
     assert opened > 0.14
     assert set(np.unique(episode.actions[:, 6])) == {1.0}  # hooked with closed fingers, never grasped
+
+
+def _libero_10_task(name: str):
+    from slotvla.libero.env import suite_tasks
+
+    return next(t for t in suite_tasks("libero_10") if t.name.endswith(name))
+
+
+@pytest.mark.sim
+def test_expert_lights_the_stove_then_carries_the_moka_pot_by_its_handle():
+    # libero_10: two sub-goals, a knob then a place; the pot (8 cm across) is too wide for the fingers
+    from slotvla.data.recording import record_episode
+    from slotvla.libero.env import make_env, sampled_initial_state
+    from slotvla.libero.expert import ScriptedExpert
+
+    task = _libero_10_task("turn_on_the_stove_and_put_the_moka_pot_on_it")
+    env = make_env(task, cameras=(), hard_reset=False)
+    try:
+        expert = ScriptedExpert.for_task(task, env)
+        assert expert.plan == [TurnOn("flat_stove_1"), PickPlace("moka_pot_1", "flat_stove_1_cook_region", "on")]
+        assert expert._by_handle == {"moka_pot_1"}
+        episode = record_episode(env, expert, task, sampled_initial_state(env, 1000), 1000)
+        holds = [expert.holds(step) for step in expert.plan]
+    finally:
+        env.close()
+    assert episode.success, f"expert failed after {episode.steps} steps; steps holding: {holds}"
+    assert holds == [True, True]
+
+
+@pytest.mark.sim
+def test_expert_puts_the_bowl_in_the_open_drawer_and_pushes_it_shut():
+    from slotvla.data.recording import record_episode
+    from slotvla.libero.env import make_env, sampled_initial_state
+    from slotvla.libero.expert import ScriptedExpert
+
+    task = _libero_10_task("put_the_black_bowl_in_the_bottom_drawer_of_the_cabinet_and_close_it")
+    env = make_env(task, cameras=(), hard_reset=False)
+    try:
+        expert = ScriptedExpert.for_task(task, env)
+        region = "white_cabinet_1_bottom_region"
+        assert expert.plan == [PickPlace("akita_black_bowl_1", region, "in"), Close(region)]
+        episode = record_episode(env, expert, task, sampled_initial_state(env, 1003), 1003)
+        slide = env.env.sim.data.qpos[env.env.sim.model.get_joint_qpos_addr("white_cabinet_1_bottom_level")]
+    finally:
+        env.close()
+    assert episode.success, f"expert failed after {episode.steps} steps, drawer joint at {slide:.3f}"
+    assert slide > 0.0  # LIBERO's Close: the slide at or past its closed end
+
+
+@pytest.mark.sim
+def test_expert_refuses_the_mug_into_the_microwave_naming_the_door():
+    from slotvla.libero.env import make_env
+    from slotvla.libero.expert import ScriptedExpert
+
+    task = _libero_10_task("put_the_yellow_and_white_mug_in_the_microwave_and_close_it")
+    env = make_env(task, cameras=(), hard_reset=False)
+    try:
+        with pytest.raises(UnsupportedTask, match=r"microwave_1_heating_region.*hinged door"):
+            ScriptedExpert.for_task(task, env)
+    finally:
+        env.close()
