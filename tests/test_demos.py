@@ -90,3 +90,32 @@ def test_sampled_initial_states_are_reproducible_and_never_an_evaluation_state(t
     with h5py.File(path, "r") as f:
         assert f["data/demo_0"].attrs["init_index"] == 1000
     assert success_table(tmp_path)[0]["tried"] == 1  # the first states tried, whatever their indices
+
+
+@pytest.mark.sim
+def test_a_sampled_state_with_objects_on_a_fixture_replays_the_same_episode():
+    """Bowls in a drawer and on a cabinet are placed from the fixture's pose, which no state holds, and the
+    gripper's command outlives a reset: the same index must still give the same state and the same steps,
+    with the bowl in the drawer as the BDDL's initial state says."""
+    from slotvla.data.recording import record_episode
+    from slotvla.libero.env import make_env, parse_task_list, sampled_initial_state
+    from slotvla.libero.expert import ScriptedExpert
+    from slotvla.libero.protocol import DUMMY_ACTION, SETTLE_STEPS
+
+    task = parse_task_list("libero_spatial", "3")[0]  # the bowl in the top drawer of the cabinet
+    env = make_env(task, cameras=(), hard_reset=False)
+    try:
+        expert = ScriptedExpert.for_task(task, env)
+        runs = []
+        for i in (1000, 1001, 1000):
+            state = sampled_initial_state(env, i)
+            runs.append((state, record_episode(env, expert, task, state, i, max_steps=30, reset=False)))
+        env.set_init_state(runs[0][0])
+        for _ in range(SETTLE_STEPS):
+            env.step(list(DUMMY_ACTION))
+        assert env.env._eval_predicate(["in", "akita_black_bowl_1", "wooden_cabinet_1_top_region"])
+    finally:
+        env.close()
+    (a, first), (b, _), (a_again, again) = runs
+    assert np.array_equal(a, a_again) and not np.array_equal(a, b)
+    assert np.array_equal(first.states, again.states)

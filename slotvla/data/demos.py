@@ -57,7 +57,8 @@ def run_job(job: DemoJob) -> dict:
         emit(("skip", task.name, job.per_task))
         return result
     # No hard reset: rebuilding the MuJoCo model on every reset costs a third of an episode, and
-    # set_init_state overwrites the whole simulator state anyway.
+    # set_init_state overwrites the whole simulator state (all but the fixtures' poses, see
+    # sampled_initial_state).
     env = make_env(task, cameras=(), hard_reset=False)
     try:
         expert = ScriptedExpert.for_task(task, env)
@@ -71,8 +72,9 @@ def run_job(job: DemoJob) -> dict:
         if successes >= job.per_task:
             break
         try:
-            state = states[i] if job.init_states == "fixed" else sampled_initial_state(env, i)
-            episode = record_episode(env, expert, task, state, i)
+            fixed = job.init_states == "fixed"
+            state = states[i] if fixed else sampled_initial_state(env, i)
+            episode = record_episode(env, expert, task, state, i, reset=fixed)
         except UnsupportedTask as e:  # a plan step (e.g. a drawer) the expert cannot script yet
             result["unsupported"] = str(e)
             break

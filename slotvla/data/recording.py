@@ -27,14 +27,21 @@ class RecordedEpisode:
 
 
 def record_episode(
-    env, expert, task, init_state: np.ndarray, init_index: int, max_steps: int | None = None
+    env, expert, task, init_state: np.ndarray, init_index: int, max_steps: int | None = None, reset: bool = True
 ) -> RecordedEpisode:
     """Load `init_state`, let objects settle, then step `expert` until success or the suite's step limit.
 
     The settle steps are not recorded: the demo starts where a policy would start (DESIGN.md protocol).
+    `reset`: call `env.reset()` first, as LIBERO does before loading a fixed state; False for a state just
+    drawn by `sampled_initial_state`, whose reset left the fixtures where that state has them.
     """
     max_steps = MAX_POLICY_STEPS[task.suite] if max_steps is None else max_steps
-    env.reset()
+    if reset:
+        env.reset()
+    # robosuite keeps a gripper's command across resets, and the fingers ramp from it: start from a fresh
+    # gripper's, or the settled state depends on how the previous episode ended.
+    for robot in env.env.robots:
+        robot.gripper.current_action = np.zeros(robot.gripper.dof)
     obs = env.set_init_state(init_state)
     for _ in range(SETTLE_STEPS):
         obs, _, _, _ = env.step(list(DUMMY_ACTION))

@@ -95,9 +95,19 @@ def sampled_initial_state(env, index: int) -> np.ndarray:
 
     `env.reset()` places every object with the BDDL regions' samplers and adds the robot's
     initialisation noise, all from numpy's global generator, which is seeded here and restored after.
+
+    LIBERO places an object that goes in or on a fixture (a bowl in a drawer, on a cabinet) at the
+    fixture's placement plus the region site's position in the model as it stands, which is relative only
+    while the fixture is where a freshly loaded model has it (the origin, unrotated); after a soft reset it
+    adds the fixture's previous position in too (such a bowl starts a metre above the cabinet, in another
+    place each call). So the fixtures are put back there first. A fixture's pose is no part of the state
+    (the reset writes it into `model.body_pos`), so the env is left with its fixtures where this state has
+    them: load the state with no further `env.reset()` (`record_episode(..., reset=False)`), which would
+    move them again.
     """
     if index < SAMPLED_INIT_BASE:
         raise ValueError(f"sampled initial-state index {index} is below {SAMPLED_INIT_BASE}: those name fixed states")
+    unplace_fixtures(env)
     saved = np.random.get_state()
     np.random.seed(index)
     try:
@@ -105,6 +115,15 @@ def sampled_initial_state(env, index: int) -> np.ndarray:
         return np.array(env.get_sim_state(), dtype=np.float64)
     finally:
         np.random.set_state(saved)
+
+
+def unplace_fixtures(env) -> None:
+    """Put every fixture's body back where a freshly loaded model has it (the origin, unrotated)."""
+    model = env.env.sim.model
+    for fixture in env.env.fixtures_dict.values():
+        body = model.body_name2id(fixture.root_body)
+        model.body_pos[body] = 0.0
+        model.body_quat[body] = (1.0, 0.0, 0.0, 0.0)
 
 
 def make_env(
