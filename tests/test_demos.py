@@ -116,6 +116,33 @@ def test_a_sampled_state_with_objects_on_a_fixture_replays_the_same_episode():
         assert env.env._eval_predicate(["in", "akita_black_bowl_1", "wooden_cabinet_1_top_region"])
     finally:
         env.close()
-    (a, first), (b, _), (a_again, again) = runs
+    (a, first), (b, other), (a_again, again) = runs
     assert np.array_equal(a, a_again) and not np.array_equal(a, b)
     assert np.array_equal(first.states, again.states)
+    assert first.fixtures == again.fixtures != other.fixtures
+
+
+@pytest.mark.sim
+def test_a_demo_replays_step_for_step_with_its_fixtures_put_back():
+    from slotvla.data.recording import record_episode
+    from slotvla.libero.env import make_env, parse_task_list, place_fixtures, sampled_initial_state
+    from slotvla.libero.expert import ScriptedExpert
+
+    task = parse_task_list("libero_spatial", "3")[0]
+    env = make_env(task, cameras=(), hard_reset=False)
+    try:
+        demo = record_episode(env, ScriptedExpert.for_task(task, env), task, sampled_initial_state(env, 1000), 1000,
+                              max_steps=40, reset=False)
+        sampled_initial_state(env, 1001)  # the fixtures move
+        replayed = {}
+        for put_back in (False, True):
+            if put_back:
+                place_fixtures(env, demo.fixtures)
+            env.set_init_state(demo.states[30])
+            for t in range(30, 39):
+                env.step(demo.actions[t].tolist())
+            replayed[put_back] = np.array(env.get_sim_state())
+    finally:
+        env.close()
+    assert np.allclose(replayed[True], demo.states[39], atol=1e-6)
+    assert not np.allclose(replayed[False], demo.states[39], atol=1e-6)

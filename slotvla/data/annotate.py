@@ -63,7 +63,7 @@ def run_job(job: AnnotateJob) -> dict:
     if not todo:
         emit(("skip", task.name, len(keys)))
         return result
-    from slotvla.libero.env import make_env
+    from slotvla.libero.env import make_env, place_fixtures
 
     env = make_env(task, cameras=(job.camera,), image_size=job.image_size, depth=True, segmentation="instance")
     env.reset()
@@ -86,6 +86,9 @@ def run_job(job: AnnotateJob) -> dict:
         with demo_file.open_h5(job.source) as src:
             demo = {k: np.asarray(src["data"][key][k]) for k in ("actions", "states")}
             init_index = int(src["data"][key].attrs.get("init_index", -1))
+            fixtures = src["data"][key].attrs.get("fixtures")
+        if fixtures is not None:  # where the fixtures stood when it was recorded (LIBERO's own files lack it)
+            place_fixtures(env, json.loads(fixtures))
         frames = annotate_demo(env, demo, table.lut, len(table.names), job.camera)
         with demo_file.open_h5(path, "a") as out:
             data = out.require_group("data")

@@ -3,7 +3,7 @@
     {root}/{suite}/{task_name}_demo.hdf5
       data/                attrs: env_args, problem_info (JSON), bddl_file_name, suite, task_id,
                                   task_name, tries (JSON {init_index: [success, steps]})
-      data/demo_N/         attrs: num_samples, init_index
+      data/demo_N/         attrs: num_samples, init_index, fixtures (JSON {name: [x, y, z, qw, qx, qy, qz]})
         actions (T, 7)  states (T, state_dim)  rewards (T,)  dones (T,)  robot_states (T, 9)
         obs/{ee_pos, ee_ori, ee_states, gripper_states, joint_states}
 
@@ -89,6 +89,8 @@ def append_episode(path: Path, episode: RecordedEpisode) -> None:
             g = data.create_group(f"demo_{n}")
             g.attrs["num_samples"] = episode.steps
             g.attrs["init_index"] = episode.init_index
+            if episode.fixtures is not None:
+                g.attrs["fixtures"] = json.dumps(episode.fixtures)
             g.create_dataset("actions", data=episode.actions, **COMPRESSION)
             g.create_dataset("states", data=episode.states, **COMPRESSION)
             g.create_dataset("rewards", data=episode.rewards, **COMPRESSION)

@@ -20,6 +20,7 @@ class RecordedEpisode:
     obs: dict[str, np.ndarray] = field(default_factory=dict)  # LIBERO's low-dim obs keys, (T, d) each
     rewards: np.ndarray | None = None  # (T,)
     dones: np.ndarray | None = None  # (T,)
+    fixtures: dict[str, list[float]] | None = None  # env.fixture_poses: no state holds where they stood
 
     @property
     def steps(self) -> int:
@@ -35,6 +36,8 @@ def record_episode(
     `reset`: call `env.reset()` first, as LIBERO does before loading a fixed state; False for a state just
     drawn by `sampled_initial_state`, whose reset left the fixtures where that state has them.
     """
+    from slotvla.libero.env import fixture_poses
+
     max_steps = MAX_POLICY_STEPS[task.suite] if max_steps is None else max_steps
     if reset:
         env.reset()
@@ -43,6 +46,7 @@ def record_episode(
     for robot in env.env.robots:
         robot.gripper.current_action = np.zeros(robot.gripper.dof)
     obs = env.set_init_state(init_state)
+    fixtures = fixture_poses(env)
     for _ in range(SETTLE_STEPS):
         obs, _, _, _ = env.step(list(DUMMY_ACTION))
     expert.reset(obs)
@@ -68,6 +72,7 @@ def record_episode(
         obs={k: np.stack(v) for k, v in low_dim.items()},
         rewards=np.asarray(rewards),
         dones=np.asarray(dones, dtype=np.uint8),
+        fixtures=fixtures,
     )
 
 

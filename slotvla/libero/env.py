@@ -117,6 +117,28 @@ def sampled_initial_state(env, index: int) -> np.ndarray:
         np.random.set_state(saved)
 
 
+def fixture_poses(env) -> dict[str, list[float]]:
+    """Each fixture's pose as the env has it now: name -> [x, y, z, qw, qx, qy, qz] (m; the model's quaternion).
+
+    No simulator state holds these (a reset writes them into `model.body_pos`), so a demo keeps them to be
+    replayed with its fixtures where they were."""
+    model = env.env.sim.model
+    out = {}
+    for name, fixture in env.env.fixtures_dict.items():
+        body = model.body_name2id(fixture.root_body)
+        out[name] = [float(v) for v in (*model.body_pos[body], *model.body_quat[body])]
+    return out
+
+
+def place_fixtures(env, poses: dict[str, list[float]]) -> None:
+    """Put the fixtures where `fixture_poses` found them; call before loading a state recorded with them."""
+    model = env.env.sim.model
+    for name, pose in poses.items():
+        body = model.body_name2id(env.env.fixtures_dict[name].root_body)
+        model.body_pos[body] = pose[:3]
+        model.body_quat[body] = pose[3:]
+
+
 def unplace_fixtures(env) -> None:
     """Put every fixture's body back where a freshly loaded model has it (the origin, unrotated)."""
     model = env.env.sim.model
