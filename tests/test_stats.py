@@ -57,8 +57,38 @@ def test_suite_stats_counts(tmp_path):
     assert o["tr_bboxes"] == 3 + 2 + 3 + 3  # milk_1 is not relevant
     s = stats["libero_spatial"]
     assert s["object_layouts"] == 2 and s["bboxes"] == 5 and s["tr_bboxes"] == 5
-    table = format_table(stats)
+    table = format_table(stats, paper=False)
     assert "# Object Layouts | 1 | 2 |" in table and "# TR Objects | 3-3 | 3-3 |" in table
+
+
+def test_the_table_puts_the_papers_four_columns_beside_ours(tmp_path, capsys):
+    from slotvla.cli import main
+
+    ours = {"libero_goal": {"tasks": 10, "object_layouts": 1, "objects": 7, "tr_objects_min": 2, "tr_objects_max": 3,
+                            "frames": 1283, "bboxes": 10186, "tr_bboxes": 3510, "episodes": 10}}  # fmt: skip
+    path = tmp_path / "stats.json"
+    path.write_text(json.dumps(ours))
+    assert main(["stats", str(path)]) == 0  # the committed statistics file, no LIBERO+ files needed
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == ("| Statistics | L-Object | L-Object (paper) | L-Goal | L-Goal (paper) | L-Spatial | "
+                        "L-Spatial (paper) | L-Long | L-Long (paper) |")
+    # a suite without data is "-" beside the paper's figure; the paper gives no episode count
+    assert "| # Total Frames | - | 72,063 | 1,283 | 54,779 | - | 47,253 | - | 84,896 |" in lines
+    assert "| # TR Objects | - | 2-3 | 2-3 | 2-3 | - | 3-4 | - | 3-4 |" in lines
+    assert "| # Episodes | - | - | 10 | - | - | - | - | - |" in lines
+
+
+def test_a_statistics_file_that_is_not_one_is_refused_by_name(tmp_path, capsys):
+    from slotvla.cli import main
+
+    bad = tmp_path / "bad.json"
+    for text, expected in (("{not json", "is not JSON"), ("{}", "holds no suites"),
+                           ('{"libero_goal": {"tasks": 10}}', "suite 'libero_goal' lacks object_layouts")):
+        bad.write_text(text)
+        assert main(["stats", str(bad)]) == 2
+        assert expected in capsys.readouterr().err
+    assert main(["stats", str(tmp_path / "absent")]) == 2
+    assert "neither a folder nor a statistics file" in capsys.readouterr().err
 
 
 def test_unknown_task_is_an_error(tmp_path):

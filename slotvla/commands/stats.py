@@ -1,4 +1,5 @@
-"""`slotvla stats DIR`: the paper's Table "Statistics of LIBERO+" for a folder of LIBERO+ files."""
+"""`slotvla stats DIR|FILE`: the paper's Table "Statistics of LIBERO+" for a folder of LIBERO+ files, or
+from the statistics file an earlier `--json` wrote, with the paper's figures beside ours."""
 
 from __future__ import annotations
 
@@ -12,18 +13,29 @@ HELP = "the paper's LIBERO+ statistics table (tasks, layouts, objects, frames, b
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dir", help="folder of SUITE/TASK.hdf5 files written by `slotvla annotate`")
+    p.add_argument("dir", metavar="DIR|FILE",
+                   help="folder of SUITE/TASK.hdf5 files written by `slotvla annotate`, or a statistics file "
+                   "written by --json (e.g. datasets/libero_plus_stats.json)")
+    p.add_argument("--no-paper", action="store_true", help="our columns only, without the paper's beside them")
     p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="print one JSON object (or write FILE)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from slotvla.data.stats import format_table, suite_stats
+    from slotvla.data.stats import format_table, read_stats_file, suite_stats
 
-    if not Path(args.dir).is_dir():
-        print(f"stats: {args.dir} is not a folder", file=sys.stderr)
+    source = Path(args.dir)
+    if source.is_file():
+        try:
+            stats = read_stats_file(source)
+        except ValueError as e:
+            print(f"stats: {e}", file=sys.stderr)
+            return 2
+    elif source.is_dir():
+        with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints while the BDDL files are read
+            stats = suite_stats(source)
+    else:
+        print(f"stats: {args.dir} is neither a folder nor a statistics file", file=sys.stderr)
         return 2
-    with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints while the BDDL files are read
-        stats = suite_stats(args.dir)
     if not stats:
         print(f"stats: no LIBERO+ files (SUITE/TASK.hdf5) under {args.dir}", file=sys.stderr)
         return 2
@@ -34,5 +46,5 @@ def run(args: argparse.Namespace) -> int:
         else:
             Path(args.json).write_text(text + "\n")
     else:
-        print(format_table(stats))
+        print(format_table(stats, paper=not args.no_paper))
     return 0

@@ -22,6 +22,19 @@ _PAPER_ORDER = {"libero_object": 0, "libero_goal": 1, "libero_spatial": 2, "libe
 
 KEYS = ("tasks", "object_layouts", "objects", "tr_objects_min", "tr_objects_max", "frames", "bboxes", "tr_bboxes")
 
+# The paper's Table "Statistics of LIBERO+" as printed (at its scale: LIBERO's 50 human demos per task).
+PAPER = {
+    "libero_object": {"tasks": 10, "object_layouts": 1, "objects": 12, "tr_objects_min": 2, "tr_objects_max": 3,
+                      "frames": 72_063, "bboxes": 570_328, "tr_bboxes": 285_912},
+    "libero_goal": {"tasks": 10, "object_layouts": 1, "objects": 7, "tr_objects_min": 2, "tr_objects_max": 3,
+                    "frames": 54_779, "bboxes": 374_692, "tr_bboxes": 130_814},
+    "libero_spatial": {"tasks": 10, "object_layouts": 10, "objects": 11, "tr_objects_min": 3, "tr_objects_max": 4,
+                       "frames": 47_253, "bboxes": 510_985, "tr_bboxes": 221_468},
+    "libero_10": {"tasks": 10, "object_layouts": 9, "objects": 29, "tr_objects_min": 3, "tr_objects_max": 4,
+                  "frames": 84_896, "bboxes": 487_333, "tr_bboxes": 257_105},
+}  # fmt: skip
+TITLES = {"libero_object": "L-Object", "libero_goal": "L-Goal", "libero_spatial": "L-Spatial", "libero_10": "L-Long"}
+
 
 def layout_signature(initial_state: list[list[str]]) -> tuple[str, ...]:
     """What an initial arrangement looks like without naming who stands where: its sorted target regions."""
@@ -82,9 +95,13 @@ def suite_stats(root: str | Path) -> dict[str, dict]:
     return out
 
 
-def format_table(stats: dict[str, dict]) -> str:
-    """The paper's table layout: one row per statistic, one column per suite."""
+def format_table(stats: dict[str, dict], paper: bool = True) -> str:
+    """The paper's table layout: one row per statistic; per suite our column and, with `paper`, the
+    paper's beside it. With `paper`, all four of the paper's suites get columns ("-" where `stats` has
+    none), then any other suite of `stats`."""
     suites = list(stats)
+    if paper:
+        suites = list(PAPER) + [s for s in sorted(stats, key=lambda k: _PAPER_ORDER.get(k, 99)) if s not in PAPER]
     rows = [
         ("# Tasks", "tasks"),
         ("# Object Layouts", "object_layouts"),
@@ -95,11 +112,40 @@ def format_table(stats: dict[str, dict]) -> str:
         ("# TR BBoxes", "tr_bboxes"),
         ("# Episodes", "episodes"),
     ]
-    lines = ["| Statistics | " + " | ".join(suites) + " |", "|---" * (len(suites) + 1) + "|"]
+    header = []
+    for suite in suites:
+        header.append(TITLES.get(suite, suite) if paper else suite)
+        if paper and suite in PAPER:
+            header.append(f"{TITLES[suite]} (paper)")
+    lines = ["| Statistics | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
     for label, key in rows:
-        if key is None:
-            cells = [f"{s['tr_objects_min']}-{s['tr_objects_max']}" for s in stats.values()]
-        else:
-            cells = [f"{s[key]:,}" for s in stats.values()]
+        cells = []
+        for suite in suites:
+            cells.append(_cell(stats.get(suite), key))
+            if paper and suite in PAPER:
+                cells.append(_cell(PAPER[suite], key))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _cell(column: dict | None, key: str | None) -> str:
+    if column is None:
+        return "-"
+    if key is None:
+        return f"{column['tr_objects_min']}-{column['tr_objects_max']}"
+    return f"{column[key]:,}" if key in column else "-"
+
+
+def read_stats_file(path: str | Path) -> dict[str, dict]:
+    """The statistics `slotvla stats DIR --json FILE` wrote (e.g. the committed datasets/libero_plus_stats.json)."""
+    try:
+        stats = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is not JSON ({e}); expected what `slotvla stats DIR --json` writes") from None
+    if not isinstance(stats, dict) or not stats:
+        raise ValueError(f"{path} holds no suites; expected {{suite: {{{', '.join(KEYS)}, episodes}}}}")
+    for suite, column in stats.items():
+        missing = [k for k in (*KEYS, "episodes") if not isinstance(column, dict) or k not in column]
+        if missing:
+            raise ValueError(f"{path}: suite {suite!r} lacks {', '.join(missing)}; expected every statistic")
+    return stats
