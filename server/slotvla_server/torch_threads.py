@@ -109,16 +109,16 @@ class OtherLoad:
 
     def busy_cores(self) -> float:
         """Cores' worth of CPU time other processes used over the last interval (>= 0)."""
+        if self._last is not None and self._clock() - self._last[0] < self.interval_s:
+            return self._busy  # called before every batched step: /proc/stat is read once per interval
         now = self._sample()
-        if now is None or self._last is None:
-            self._last = now
+        if now is None:
             return self._busy
-        seconds = now[0] - self._last[0]
-        if seconds >= self.interval_s:
+        if self._last is not None:
             machine = (now[1] - self._last[1]) * self._tick_s
             own = now[2] - self._last[2]
-            self._busy = max(0.0, (machine - own) / seconds)
-            self._last = now
+            self._busy = max(0.0, (machine - own) / (now[0] - self._last[0]))
+        self._last = now
         return self._busy
 
     def _sample(self) -> tuple[float, int, float] | None:
