@@ -5,8 +5,15 @@ from __future__ import annotations
 import resource
 
 
+def children_cpu_s() -> float:
+    """User + system CPU seconds of this process's children that have been waited for: a pool's
+    workers once it is joined, the cost free of other load."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def process_cpu_s() -> float:
     """User + system CPU seconds of this process's threads and of its children that have been waited
     for (pool workers, data-loader workers, spawned evaluation workers once joined)."""
-    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    return own.ru_utime + own.ru_stime + children_cpu_s()

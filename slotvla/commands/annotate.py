@@ -27,8 +27,9 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from slotvla.cpu_time import children_cpu_s
     from slotvla.data.annotate import AnnotateJob, run_job
-    from slotvla.data.pool_events import children_cpu_s, init_worker
+    from slotvla.data.pool_events import init_worker
 
     root = Path(args.demos)
     files = [root] if root.is_file() else sorted(root.glob("*/*_demo.hdf5"))

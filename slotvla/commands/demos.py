@@ -35,8 +35,9 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from slotvla.cpu_time import children_cpu_s
     from slotvla.data.demos import DemoJob, run_job, success_table, write_table
-    from slotvla.data.pool_events import children_cpu_s, init_worker
+    from slotvla.data.pool_events import init_worker
     from slotvla.libero.env import parse_task_list
 
     with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints; stdout is for --json

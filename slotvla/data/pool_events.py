@@ -1,4 +1,4 @@
-"""Progress events from data worker processes to the parent, and the CPU those workers used.
+"""Progress events from data worker processes to the parent (their CPU time: `slotvla.cpu_time`).
 
 Shared by `slotvla demos` and `slotvla annotate`: each spawns a pool whose initializer keeps a queue;
 workers `emit` events the parent turns into a progress bar.
@@ -25,11 +25,3 @@ def emit(event: tuple) -> None:
     """Send one (kind, name, value) event to the parent; a no-op outside a pool worker."""
     if _queue is not None:
         _queue.put(event)
-
-
-def children_cpu_s() -> float:
-    """CPU seconds (user + system) used by finished child processes: the cost free of other load."""
-    import resource
-
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
