@@ -79,6 +79,32 @@ def test_the_thread_plan_keeps_more_threads_only_where_they_are_clearly_faster()
         torch.set_num_threads(before)
 
 
+def test_the_thread_plan_is_not_swayed_by_a_stretch_of_half_speed_steps():
+    import threading
+
+    import torch
+    from slotvla_server.torch_threads import measure_thread_plan
+
+    before = torch.get_num_threads()
+    calls = {"b16t2": 0}
+
+    def step(rows: int) -> None:
+        threads = torch.get_num_threads()
+        ms = {(1, 1): 30.0, (1, 2): 40.0, (16, 1): 100.0, (16, 2): 60.0}[(rows, threads)]
+        if (rows, threads) == (16, 2):
+            calls["b16t2"] += 1
+            if calls["b16t2"] <= 3:  # the host runs the first three of them at half speed
+                ms *= 2
+        threading.Event().wait(ms / 1e3)
+
+    try:
+        plan = measure_thread_plan(step, cores=2, max_batch=16)
+        assert (plan.lone, plan.batch) == (1, 2)  # a median over those runs would have said (1, 1)
+        assert plan.measured_ms["b16t2"] < 70.0
+    finally:
+        torch.set_num_threads(before)
+
+
 def _stat(per_cpu: dict[int, list[int]]) -> str:
     """A /proc/stat with the given per-CPU counters (user nice system idle iowait irq softirq steal)."""
     total = [sum(c) for c in zip(*per_cpu.values(), strict=True)]

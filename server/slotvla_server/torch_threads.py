@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 import os
-import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -156,7 +155,7 @@ class ThreadPlan:
 
     lone: int
     batch: int
-    measured_ms: dict[str, float] = field(default_factory=dict)  # "b{rows}t{threads}" -> median step ms
+    measured_ms: dict[str, float] = field(default_factory=dict)  # "b{rows}t{threads}" -> fastest step ms
     others: OtherLoad | None = None  # when set, a team never outnumbers the cores other processes leave free
     cores: int = 1  # the cores this process may use (what `others` is subtracted from)
     _current: int | None = None
@@ -201,9 +200,17 @@ def zero_input_step(policy, state) -> Callable[[int], None]:
     return step
 
 
-def measure_thread_plan(step: Callable[[int], None], cores: int, max_batch: int, repeats: int = 3) -> ThreadPlan:
+def measure_thread_plan(step: Callable[[int], None], cores: int, max_batch: int, repeats: int = 5) -> ThreadPlan:
     """Time `step(rows)` (one warm model step of `rows` rows) with 1 and `cores` threads, interleaved,
-    at batch 1 and `max_batch`; per size, keep `cores` only if at least MORE_THREADS_MIN_GAIN faster."""
+    at batch 1 and `max_batch`; per size, keep `cores` only if its fastest step is at least
+    MORE_THREADS_MIN_GAIN faster than one thread's.
+
+    The fastest, not the median: on this project's 2-core VM, idle or not, a step now and then runs at
+    half speed for a stretch of several steps (a served lone step went 31 ms, then 63-64 ms for five
+    in a row, with no other process running and no steal time), so three interleaved repeats' medians
+    chose two threads for a batch on one start (b16: 107.8 vs 130.7 ms) and one thread on the next
+    (138.2 vs 127.5 ms). Such stretches only ever slow a step down, so each count's fastest step is
+    what it can do."""
     import torch
 
     if cores <= 1:
@@ -216,12 +223,12 @@ def measure_thread_plan(step: Callable[[int], None], cores: int, max_batch: int,
                 t0 = time.perf_counter()
                 step(rows)
                 times.setdefault((rows, threads), []).append((time.perf_counter() - t0) * 1e3)
-    median = {key: statistics.median(v) for key, v in times.items()}
+    fastest = {key: min(v) for key, v in times.items()}
 
     def best(rows: int) -> int:
-        return cores if median[(rows, cores)] <= (1 - MORE_THREADS_MIN_GAIN) * median[(rows, 1)] else 1
+        return cores if fastest[(rows, cores)] <= (1 - MORE_THREADS_MIN_GAIN) * fastest[(rows, 1)] else 1
 
-    plan = ThreadPlan(best(1), best(max_batch), {f"b{r}t{t}": ms for (r, t), ms in median.items()})
+    plan = ThreadPlan(best(1), best(max_batch), {f"b{r}t{t}": ms for (r, t), ms in fastest.items()})
     if max(plan.lone, plan.batch) > 1:
         plan.others, plan.cores = load_of_others(cores), cores
     plan.apply(1)
