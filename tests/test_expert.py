@@ -96,7 +96,7 @@ def test_expert_lights_the_stove_then_carries_the_moka_pot_by_its_handle():
         expert = ScriptedExpert.for_task(task, env)
         assert expert.plan == [TurnOn("flat_stove_1"), PickPlace("moka_pot_1", "flat_stove_1_cook_region", "on")]
         assert expert._by_handle == {"moka_pot_1"}
-        episode = record_episode(env, expert, task, sampled_initial_state(env, 1000), 1000)
+        episode = record_episode(env, expert, task, sampled_initial_state(env, 1000), 1000, reset=False)
         holds = [expert.holds(step) for step in expert.plan]
     finally:
         env.close()
@@ -116,7 +116,7 @@ def test_expert_puts_the_bowl_in_the_open_drawer_and_pushes_it_shut():
         expert = ScriptedExpert.for_task(task, env)
         region = "white_cabinet_1_bottom_region"
         assert expert.plan == [PickPlace("akita_black_bowl_1", region, "in"), Close(region)]
-        episode = record_episode(env, expert, task, sampled_initial_state(env, 1003), 1003)
+        episode = record_episode(env, expert, task, sampled_initial_state(env, 1003), 1003, reset=False)
         slide = env.env.sim.data.qpos[env.env.sim.model.get_joint_qpos_addr("white_cabinet_1_bottom_level")]
     finally:
         env.close()
