@@ -46,9 +46,14 @@ from pathlib import Path
 CPU_MAX = Path("/sys/fs/cgroup/cpu.max")  # cgroup v2: "<quota> <period>" or "max <period>"
 
 
+def _affinity() -> set[int]:
+    """The CPUs this process may run on (all of them where the OS has no affinity masks)."""
+    return set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else set(range(os.cpu_count() or 1))
+
+
 def usable_cores(cpu_max: Path = CPU_MAX) -> int:
     """Cores this process may run on: its affinity mask, capped by its cgroup's CPU quota if any."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    cores = len(_affinity())
     try:
         quota, period = cpu_max.read_text().split()[:2]
         if quota != "max":
@@ -134,10 +139,6 @@ class OtherLoad:
                 f = [int(x) for x in rest.split()]
                 ticks += f[0] + f[1] + f[2] + f[5] + f[6]
         return self._clock(), ticks, self._own_cpu_s()
-
-
-def _affinity() -> set[int]:
-    return set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else set(range(os.cpu_count() or 1))
 
 
 def load_of_others(cores: int) -> OtherLoad | None:
