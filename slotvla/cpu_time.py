@@ -17,3 +17,8 @@ def process_cpu_s() -> float:
     for (pool workers, data-loader workers, spawned evaluation workers once joined)."""
     own = resource.getrusage(resource.RUSAGE_SELF)
     return own.ru_utime + own.ru_stime + children_cpu_s()
+
+
+def cpu_hours(cpu_s: float) -> str:
+    """A job's cost as model cards and evaluation summaries show it: "1.23 CPU hours"."""
+    return f"{cpu_s / 3600:.2f} CPU hours"

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from slotvla.cpu_time import cpu_hours
+
 SUITE_TITLES = {"libero_goal": "LIBERO-Goal", "libero_spatial": "LIBERO-Spatial",
                 "libero_object": "LIBERO-Object", "libero_10": "LIBERO-Long", "libero_90": "LIBERO-90"}
 
@@ -71,7 +73,7 @@ def _fmt(x, digits: int = 2) -> str:
 
 def _cpu_hours(overall: dict) -> str:
     cpu_s = overall.get("cpu_s")
-    return "" if cpu_s is None else f" ({cpu_s / 3600:.2f} CPU hours: the evaluator and its workers)"
+    return "" if cpu_s is None else f" ({cpu_hours(cpu_s)}: the evaluator and its workers)"
 
 
 def summary_markdown(summary: dict) -> str:

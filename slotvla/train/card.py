@@ -12,6 +12,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from slotvla.cpu_time import cpu_hours
+
 HISTORY_FILE = "training.json"
 EVAL_MARKER = "<!-- evaluation: kept when the card is re-rendered -->"
 
@@ -49,7 +51,7 @@ def _fmt(v: Any) -> str:
 
 def _cpu_hours(run: dict) -> str:
     """", 1.23 CPU hours" for a run that recorded its CPU time (records written before `cpu_s` have none)."""
-    return f", {run['cpu_s'] / 3600:.2f} CPU hours" if run.get("cpu_s") is not None else ""
+    return f", {cpu_hours(run['cpu_s'])}" if run.get("cpu_s") is not None else ""
 
 
 def base_lines(bases: dict[str, dict[str, str]] | None) -> list[str]:
