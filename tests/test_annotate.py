@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from slotvla.data import demo_file
-from slotvla.data.annotate import AnnotateJob, plus_path, run_job
+from slotvla.data.annotate import AnnotateJob, plus_path, recorded_cpu_s, run_job
 from slotvla.data.noop import kept_frames
 from slotvla.data.recording import RecordedEpisode
 
@@ -151,3 +151,11 @@ def test_depth_only_inside_masks(replay):
 
 def test_rerun_resumes(replay):
     assert run_job(replay["job"])["demos"] == 0
+
+
+def test_each_demo_keeps_what_its_annotation_cost(replay):
+    with h5py.File(replay["out"], "r") as f:
+        g = f["data/demo_0"]
+        cpu_s, frames = float(g.attrs["cpu_s"]), int(g.attrs["frames"])
+    assert cpu_s > 0  # at least the renders of its frames
+    assert recorded_cpu_s(replay["out"]) == (cpu_s, frames)

@@ -51,8 +51,11 @@ def test_demo_file_layout_and_resume(tmp_path):
         assert demo.attrs["init_index"] == 0
         assert np.isfinite(demo["states"][:]).all()
     assert demo_file.tries(path)[0][0] is True
+    cpu_s, costed = demo_file.recorded_cpu_s(path)
+    assert costed == first["new_tries"] and cpu_s > 0  # the try's cost stays with the file
     again = run_job(job)  # resumes: nothing left to do
     assert again["new_tries"] == 0
+    assert demo_file.recorded_cpu_s(path) == (cpu_s, costed)
     rows = success_table(tmp_path)
     assert rows[0]["task"] == task.name and rows[0]["succeeded"] == rows[0]["tried"] == 1
     sample = tmp_path / "sample" / path.name

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from slotvla.cpu_time import children_cpu_s
-    from slotvla.data.annotate import AnnotateJob, run_job
+    from slotvla.data.annotate import AnnotateJob, plus_path, recorded_cpu_s, run_job
     from slotvla.data.pool_events import init_worker
 
     root = Path(args.demos)
@@ -64,6 +64,9 @@ def run(args: argparse.Namespace) -> int:
     cpu = children_cpu_s() - cpu0
     wall = time.perf_counter() - start
     new_frames = sum(r["frames"] for r in results)
+    files = [plus_path(args.out, r["suite"], r["task"]) for r in results]
+    recorded = [recorded_cpu_s(f) for f in files if f.exists()]
+    recorded_cpu, recorded_frames = sum(c for c, _ in recorded), sum(n for _, n in recorded)
     summary = {
         "out": args.out,
         "workers": args.workers,
@@ -73,6 +76,9 @@ def run(args: argparse.Namespace) -> int:
         "frames_per_s": round(new_frames / wall, 2) if new_frames else 0.0,
         "cpu_s": round(cpu, 1),
         "cpu_s_per_frame": round(cpu / new_frames, 4) if new_frames else None,
+        # these tasks' files over every run that wrote them (a resumed job's earlier chunks included)
+        "recorded_cpu_s": round(recorded_cpu, 1),
+        "recorded_frames": recorded_frames,
         "tasks": results,
     }
     if args.json:
@@ -84,5 +90,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"{summary['demos']} demos, {new_frames} frames in {wall:.0f} s "
               f"({summary['frames_per_s']} frames/s, {args.workers} workers; "
-              f"{summary['cpu_s_per_frame']} CPU s per frame)")
+              f"{summary['cpu_s_per_frame']} CPU s per frame); these files over all runs: "
+              f"{recorded_frames} frames, {recorded_cpu / 3600:.2f} CPU hours")
     return 0

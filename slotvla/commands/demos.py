@@ -36,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from slotvla.cpu_time import children_cpu_s
+    from slotvla.data import demo_file
     from slotvla.data.demos import DemoJob, run_job, success_table, write_table
     from slotvla.data.pool_events import init_worker
     from slotvla.libero.env import parse_task_list
@@ -77,6 +78,9 @@ def run(args: argparse.Namespace) -> int:
     rows = success_table(args.out, args.first)
     write_table(rows, Path(args.out) / "expert_success.json")
     new = sum(r["new_demos"] for r in results)
+    files = [demo_file.demo_path(args.out, r["suite"], r["task"]) for r in results]
+    recorded = [demo_file.recorded_cpu_s(f) for f in files if f.exists()]
+    recorded_cpu, recorded_tries = sum(c for c, _ in recorded), sum(n for _, n in recorded)
     tries = sum(r["new_tries"] for r in results)
     summary = {
         "out": args.out,
@@ -87,6 +91,9 @@ def run(args: argparse.Namespace) -> int:
         "demos_per_hour": round(new / wall * 3600, 1) if new else 0.0,
         "cpu_s": round(cpu, 1),
         "cpu_s_per_try": round(cpu / tries, 2) if tries else None,
+        # these tasks' files over every run that wrote them (a resumed job's earlier chunks included)
+        "recorded_cpu_s": round(recorded_cpu, 1),
+        "recorded_tries": recorded_tries,
         "unsupported": {r["task"]: r["unsupported"] for r in results if "unsupported" in r},
         "tasks": rows,
     }
@@ -102,5 +109,6 @@ def run(args: argparse.Namespace) -> int:
             head = f"{r['suite']:>15} {r['task'][:70]:<70}"
             print(f"{head} {r['succeeded']:>3}/{r['tried']:<3} {rate:>5}  demos {r['demos']}")
         print(f"{new} new demos in {wall:.0f} s ({summary['demos_per_hour']} demos/hour, {args.workers} workers; "
-              f"{summary['cpu_s_per_try']} CPU s per try)")
+              f"{summary['cpu_s_per_try']} CPU s per try); these files over all runs: "
+              f"{recorded_tries} tries, {recorded_cpu / 3600:.2f} CPU hours")
     return 0

@@ -65,6 +65,7 @@ def run_job(job: AnnotateJob) -> dict:
         return result
     from slotvla.libero.env import make_env, place_fixtures
 
+    cpu_mark = time.process_time()  # this worker's CPU seconds: the env's creation counts in the first demo
     env = make_env(task, cameras=(job.camera,), image_size=job.image_size, depth=True, segmentation="instance")
     env.reset()
     inner = env.env
@@ -98,6 +99,9 @@ def run_job(job: AnnotateJob) -> dict:
             g = data[key]
             g.attrs.update(source=str(job.source), source_demo=key, frames=len(frames["actions"]))
             g.attrs["init_index"] = init_index
+            cpu_now = time.process_time()
+            g.attrs["cpu_s"] = cpu_now - cpu_mark  # what this demo's annotation cost, kept with it across runs
+            cpu_mark = cpu_now
             g.attrs["complete"] = True  # set last: a crash before this re-does the demo
         result["demos"] += 1
         result["frames"] += len(frames["actions"])
@@ -144,6 +148,20 @@ def write_episode(g, frames: dict[str, np.ndarray]) -> None:
             g.create_dataset(key, data=value, chunks=chunks, compression="gzip", compression_opts=1)
         else:
             g.create_dataset(key, data=value, compression="gzip", compression_opts=4)
+
+
+def recorded_cpu_s(path: Path) -> tuple[float, int]:
+    """(CPU seconds, frames) of the complete demos of a LIBERO+ file whose cost was recorded, over
+    every run that wrote them."""
+    cpu, frames = 0.0, 0
+    with demo_file.open_h5(path, "r") as f:
+        data = f.get("data", {})
+        for key in data:
+            attrs = data[key].attrs
+            if attrs.get("complete", False) and "cpu_s" in attrs:
+                cpu += float(attrs["cpu_s"])
+                frames += int(attrs["frames"])
+    return cpu, frames
 
 
 def complete_demos(path: Path) -> set[str]:

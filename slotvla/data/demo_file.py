@@ -79,8 +79,10 @@ def tries(path: str | os.PathLike) -> dict[int, tuple[bool, int]]:
     return {int(k): (bool(v[0]), int(v[1])) for k, v in raw.items()}
 
 
-def append_episode(path: Path, episode: RecordedEpisode) -> None:
-    """Record one try; a successful one is also stored as the next `demo_N`."""
+def append_episode(path: Path, episode: RecordedEpisode, cpu_s: float = 0.0) -> None:
+    """Record one try; a successful one is also stored as the next `demo_N`. `cpu_s`, the CPU seconds
+    the try cost, is added to the file's `cpu_s` (every try of every run), so the cost of a file filled
+    over many resumed runs is in the file."""
     with _open(path, "a") as f:
         data = f["data"]
         record = json.loads(data.attrs["tries"])
@@ -104,6 +106,16 @@ def append_episode(path: Path, episode: RecordedEpisode) -> None:
         # Written after the demo so that a crash in between re-runs the try instead of losing it.
         record[str(episode.init_index)] = [bool(episode.success), int(episode.steps)]
         data.attrs["tries"] = json.dumps(record, sort_keys=True)
+        data.attrs["cpu_s"] = float(data.attrs.get("cpu_s", 0.0)) + float(cpu_s)
+        data.attrs["cpu_s_tries"] = int(data.attrs.get("cpu_s_tries", 0)) + 1
+
+
+def recorded_cpu_s(path: str | os.PathLike) -> tuple[float, int]:
+    """(CPU seconds, tries) recorded in one demo file over all its runs; tries recorded before files
+    kept their cost are not counted in either."""
+    with _open(Path(path), "r") as f:
+        data = f["data"]
+        return float(data.attrs.get("cpu_s", 0.0)), int(data.attrs.get("cpu_s_tries", 0))
 
 
 def demo_keys(f) -> list[str]:

@@ -59,6 +59,7 @@ def run_job(job: DemoJob) -> dict:
     # No hard reset: rebuilding the MuJoCo model on every reset costs a third of an episode, and
     # set_init_state overwrites the whole simulator state (all but the fixtures' poses, see
     # sampled_initial_state).
+    cpu_mark = time.process_time()  # this worker's CPU seconds: the env's creation counts in the first try
     env = make_env(task, cameras=(), hard_reset=False)
     try:
         expert = ScriptedExpert.for_task(task, env)
@@ -78,7 +79,9 @@ def run_job(job: DemoJob) -> dict:
         except UnsupportedTask as e:  # a plan step (e.g. a drawer) the expert cannot script yet
             result["unsupported"] = str(e)
             break
-        demo_file.append_episode(path, episode)
+        cpu_now = time.process_time()
+        demo_file.append_episode(path, episode, cpu_now - cpu_mark)
+        cpu_mark = cpu_now
         successes += episode.success
         result["new_tries"] += 1
         result["new_demos"] += int(episode.success)
