@@ -97,6 +97,21 @@ def test_lost_server_session_restarts_the_episode(server, tmp_path):
     assert summary["policy"]["variant"] == "orc" and summary["policy"]["cameras"]
 
 
+def test_one_workers_episodes_reach_the_server_together_and_share_its_model_steps(server, tmp_path):
+    # Two episodes in flight on one worker: each sweep steps both envs, then sends both requests at once,
+    # so the server batches them. Sent one per env step, they would arrive a render apart (batch 1).
+    policy = PolicyConfig(kind="served", target=f"127.0.0.1:{server.port}", deadline_s=20.0)
+    worker = WorkerConfig(policy=policy, inflight=2, max_policy_steps=10)
+    cfg = EvalConfig(suite="libero_goal", tasks="1", trials=2, workers=1, out=str(tmp_path), worker=worker,
+                     progress=False)
+    summary = run_eval(cfg, make_worker=lambda wid: ThreadWorker(worker, wid, default_env_factory),
+                       write_plots_files=False)
+    records = read_jsonl(tmp_path / "episodes.jsonl")
+    assert [r["error"] for r in records] == [None, None] and [r["steps"] for r in records] == [10, 10]
+    assert summary["overall"]["mean_batch_size"] >= 1.5
+    assert all(1 <= r["mean_batch_size"] <= 2 for r in records)
+
+
 class _RollingRestartEnv(_RestartingEnv):
     """A real env that, at its `at`-th step, starts a rolling restart of the server in the background
     while every episode goes on stepping."""

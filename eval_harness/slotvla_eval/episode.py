@@ -61,12 +61,14 @@ class EpisodeRun:
 
     def _begin(self) -> None:
         self.policy: EpisodePolicy | None = None
+        self.unsent = False  # a remote request asked for and not yet sent (`send`)
         self.pending: Future | None = None
         self.ready: ActOutcome | None = None
         self.steps = 0  # policy steps of the current attempt
         self.settled = 0
         self.latencies: list[float] = []
         self.tokens: list[int] = []
+        self.batch_sizes: list[int] = []
         self.actions = hashlib.sha256()  # of every action sent to the env, to compare runs exactly
         self.obs = self._env_call(lambda: (self.env.reset(), self.env.set_init_state(self.init_state))[1])
         if self.video is not None:
@@ -86,15 +88,21 @@ class EpisodeRun:
         return bool(done)
 
     def _request(self) -> None:
-        """Ask the policy for the next action: in the thread pool if remote, else right now."""
+        """Ask the policy for the next action: right now if in-process, else at the next `send()`."""
         if self.executor is not None:
-            self.pending = self.executor.submit(self.policy.act, self.obs)
+            self.unsent = True
         else:
             self.ready = self.policy.act(self.obs)
 
+    def send(self) -> None:
+        """Send the request the last step asked for, if any, to the thread pool (remote policies)."""
+        if self.unsent and not self.done:
+            self.unsent = False
+            self.pending = self.executor.submit(self.policy.act, self.obs)
+
     def waiting(self) -> bool:
-        """True while the episode waits for an action still in flight."""
-        return self.pending is not None and not self.pending.done()
+        """True while the episode waits for an action not yet sent or still in flight."""
+        return self.unsent or (self.pending is not None and not self.pending.done())
 
     def advance(self) -> bool:
         """Do at most one env step; False when nothing could be done (waiting for an action)."""
@@ -137,6 +145,8 @@ class EpisodeRun:
         self.latencies.append(outcome.latency_ms)
         if outcome.visual_tokens is not None:
             self.tokens.append(outcome.visual_tokens)
+        if outcome.batch_size is not None:
+            self.batch_sizes.append(outcome.batch_size)
         if self.video is not None:
             self.video.mark(outcome.kept_boxes)
         self.actions.update(np.asarray(outcome.values, dtype=np.float32).tobytes())
@@ -154,6 +164,7 @@ class EpisodeRun:
         self._close_policy()
 
     def _close_policy(self) -> None:
+        self.unsent = False
         if self.pending is not None:
             self.pending.cancel()
             self.pending = None
@@ -183,6 +194,8 @@ class EpisodeRun:
             "policy_latency_ms": {"p50": _percentile(self.latencies, 50),
                                   "p99": _percentile(self.latencies, 99)},
             "visual_tokens_per_step": round(float(np.mean(self.tokens)), 3) if self.tokens else None,
+            # episodes per server model step that answered this one's steps (served policies)
+            "mean_batch_size": round(float(np.mean(self.batch_sizes)), 3) if self.batch_sizes else None,
             "restarted": self.restarted,
             "actions_sha256": self.actions.hexdigest()[:16],
             "error": error,

@@ -64,5 +64,5 @@ def error_record(job: Job, reason: str, worker: int, steps: int = 0, env_steps: 
     return {"suite": job.task.suite, "task": job.task.name, "task_num": job.task_num,
             "task_id": job.task.task_id, "trial": job.trial, "seed": job.seed, "attempt": job.attempt,
             "success": False, "steps": steps, "env_steps": env_steps, "wall_s": 0.0,
-            "policy_latency_ms": {"p50": None, "p99": None}, "visual_tokens_per_step": None,
+            "policy_latency_ms": {"p50": None, "p99": None}, "visual_tokens_per_step": None, "mean_batch_size": None,
             "restarted": 0, "error": reason, "latency_steps_ms": [], "worker": worker}

@@ -34,6 +34,7 @@ class ActOutcome:
     latency_ms: float  # wall time of the call as the worker saw it (network included)
     visual_tokens: int | None = None  # visual tokens the model used for this step (served only)
     kept_boxes: np.ndarray | None = None  # (N_S, 4) cx, cy, w, h in [0, 1] of the upright image
+    batch_size: int | None = None  # episodes in the server's model step that made it (served only)
 
 
 class EpisodePolicy:
@@ -165,7 +166,7 @@ class _ServedEpisode(EpisodePolicy):
         if r.explanation is not None:
             ex = r.explanation
             boxes = np.asarray(ex.boxes, dtype=np.float32)[np.asarray(ex.kept, dtype=np.int64)]
-        return ActOutcome(np.asarray(r.values, dtype=np.float32), latency, visual, boxes)
+        return ActOutcome(np.asarray(r.values, dtype=np.float32), latency, visual, boxes, batch_size=r.batch_size)
 
     def close(self):
         with contextlib.suppress(Exception):  # the server may be gone; the session then is too

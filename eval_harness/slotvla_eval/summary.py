@@ -24,6 +24,7 @@ def _group(records: list[dict]) -> dict:
     lat = [x for r in records for x in r.get("latency_steps_ms", [])]
     tok = [(r["visual_tokens_per_step"], r["steps"]) for r in clean
            if r.get("visual_tokens_per_step") is not None]
+    batches = [(r["mean_batch_size"], r["steps"]) for r in clean if r.get("mean_batch_size") is not None]
     successes = sum(bool(r["success"]) for r in clean)
     return {
         "success_rate": round(successes / len(clean), 4) if clean else None,
@@ -37,6 +38,8 @@ def _group(records: list[dict]) -> dict:
         # step-weighted mean over episodes
         "visual_tokens_per_step": (round(sum(t * s for t, s in tok) / max(1, sum(s for _, s in tok)), 3)
                                    if tok else None),
+        "mean_batch_size": (round(sum(b * s for b, s in batches) / max(1, sum(s for _, s in batches)), 3)
+                            if batches else None),
     }
 
 

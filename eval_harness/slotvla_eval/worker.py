@@ -165,18 +165,33 @@ def worker_loop(
                     backlog.append(Job.from_dict(msg["job"]))
             while backlog and start(backlog[0]):
                 backlog.pop(0)
-            progressed = False
+            # One sweep steps every episode once, its action having come back meanwhile (an action that
+            # arrives while another episode steps is taken in the same sweep), and then all their
+            # requests leave together, so a batching server steps them as one batch: a small model's
+            # step costs little more for a few rows than for one (the tiny ORC, one thread: 33 ms CPU
+            # for 1 row, 42 for 2, 55 for 4). Sent one per env step instead, the requests of one
+            # worker reached the server an env step (a render) apart and were stepped alone.
+            stepped: set[int] = set()
+            while True:
+                more = False
+                for i, slot in enumerate(slots):
+                    run = slot.run
+                    if run is None or i in stepped or not run.advance():
+                        continue
+                    stepped.add(i)
+                    more = True
+                    if run.done:
+                        record = dict(run.record, worker=worker_id)
+                        if run.env_broken:
+                            slot.close_env()
+                        slot.run = None
+                        mailbox.send({"type": "result", "record": record})
+                if not more:
+                    break
+            progressed = bool(stepped)
             for slot in slots:
-                run = slot.run
-                if run is None:
-                    continue
-                progressed |= run.advance()
-                if run.done:
-                    record = dict(run.record, worker=worker_id)
-                    if run.env_broken:
-                        slot.close_env()
-                    slot.run = None
-                    mailbox.send({"type": "result", "record": record})
+                if slot.run is not None:
+                    slot.run.send()
             if not progressed:
                 pending = [s.run.pending for s in slots if s.run is not None and s.run.pending is not None]
                 if pending:
