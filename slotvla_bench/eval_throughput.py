@@ -133,7 +133,8 @@ def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps
             if name not in out or rate > out[name]["env_steps_per_s"]:
                 out[name] = {"env_steps_per_s": rate, "errors": o["errors"], "episodes": o["episodes"],
                              "policy_latency_ms": o["policy_latency_ms"],
-                             "visual_tokens_per_step": o["visual_tokens_per_step"]}
+                             "visual_tokens_per_step": o["visual_tokens_per_step"],
+                             "mean_batch_size": o.get("mean_batch_size")}
             out[name]["each_run_env_steps_per_s"] = rates[name]
     out["ratio"] = round(out["served"]["env_steps_per_s"] / out["zero"]["env_steps_per_s"], 3)
     out["goal"] = 0.85

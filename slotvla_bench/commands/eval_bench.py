@@ -56,7 +56,8 @@ def _report(result: dict) -> str:
         lines.append(f"served: {s['workers']} workers x {s['inflight']} in flight, served "
                      f"{s['served']['env_steps_per_s']} steps/s vs zero action "
                      f"{s['zero']['env_steps_per_s']} steps/s: {s['ratio']}x (goal >= {s['goal']}x); "
-                     f"served latency p50 {lat['p50']} ms p99 {lat['p99']} ms")
+                     f"served latency p50 {lat['p50']} ms p99 {lat['p99']} ms, "
+                     f"mean batch {s['served'].get('mean_batch_size')}")
     return "\n".join(lines)
 
 
