@@ -150,9 +150,13 @@ def test_a_killed_run_resumes_with_the_same_steps_and_optimizer_state(tmp_path):
         run(tmp_path / "cut", objective=_killing(Stage1Objective(), 4))
     log = tmp_path / "cut" / "loss_stage1.jsonl"
     assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1, 2, 3]
+    # the killed chunk's cost so far is kept in its last state, for the next chunk to count
+    spent = json.loads((tmp_path / "cut" / "train_state_stage1" / "state.json").read_text())["extra"]["spent"]
+    assert spent["cpu_s"] > 0
     # the same command again, in a "new process": a freshly built model with other weights
     resumed_model, resumed = run(tmp_path / "cut", model=_model(seed=123))
     assert resumed.resumed and resumed.start_step == 2 and resumed.end_step == steps
+    assert resumed.earlier_cpu_s == spent["cpu_s"]
     assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == list(range(1, steps + 1))
     for (n, a), b in zip(ref_model.state_dict().items(), resumed_model.state_dict().values(), strict=True):
         assert torch.equal(a, b), n

@@ -159,6 +159,17 @@ def _matched_iou(extras: dict) -> dict[str, float]:
     return {"matched_iou": float(iou.mean())}
 
 
+def _earlier_cpu_s(result, earlier: list[dict]) -> float:
+    """CPU seconds of the chunks before this process: from the training state it resumed from, which
+    counts killed chunks too; for a state saved before it recorded that, the last finished chunk's
+    record (`--stop-after`), else 0."""
+    if not result.resumed:
+        return 0.0
+    if result.earlier_cpu_s is not None:
+        return result.earlier_cpu_s
+    return earlier[-1].get("cpu_s", 0.0) if earlier else 0.0
+
+
 def run_training(req: TrainRequest) -> dict[str, Any]:
     """Train one stage as requested; write the checkpoint, log, plot and card; return the summary."""
     from slotvla.actions import ActionCodec, percentiles
@@ -282,7 +293,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "resumed": result.resumed,
             # a chunked run (--stop-after, or a kill) sums the wall time of its processes
             "wall_s": result.wall_s + (earlier[-1]["wall_s"] if earlier and result.resumed else 0.0),
-            "cpu_s": cpu_s + (earlier[-1].get("cpu_s", 0.0) if earlier and result.resumed else 0.0),
+            "cpu_s": cpu_s + _earlier_cpu_s(result, earlier),
             "quality_split": "val" if req.split == "train" else "val (also trained on: --split all)",
         }
         runs = history_after(base, record, continued=req.init is not None)

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 
+from slotvla.cpu_time import process_cpu_s
 from slotvla.train.distributed import Runtime, barrier, mean_across
 from slotvla.train.loss_log import LossLog, plot_loss_log
 from slotvla.train.train_state import find_train_state, load_train_state, save_train_state
@@ -122,6 +123,9 @@ class TrainResult:
     wall_s: float
     final: dict[str, float] = field(default_factory=dict)
     resumed: bool = False
+    # CPU seconds the processes before this one spent up to the state it resumed from (every earlier
+    # chunk, killed ones included); None when resumed from a state that did not record it
+    earlier_cpu_s: float | None = 0.0
 
 
 def fit(
@@ -167,6 +171,9 @@ def fit(
                     "resume with the same command, or choose another --out"
                 )
         start = loaded.step
+        earlier_cpu_s = loaded.extra.get("spent", {}).get("cpu_s")
+    else:
+        earlier_cpu_s = 0.0
     stop = cfg.steps if cfg.stop_after is None else min(cfg.steps, start + cfg.stop_after)
     step_module: nn.Module = _ObjectiveModule(model, objective, device)
     if runtime.world > 1:
@@ -241,7 +248,11 @@ def fit(
         done = step + 1
         if done % cfg.save_every == 0 or done == stop:
             if runtime.is_main:
-                save_train_state(state_dir, model, optimizer, done, extra)
+                # what the run has cost so far, so that a chunk killed after this save is not lost
+                # (this process's CPU since it started, the data-loader workers once reaped; a state
+                # saved before states kept it counts from here on)
+                spent = {"cpu_s": (earlier_cpu_s or 0.0) + process_cpu_s()}
+                save_train_state(state_dir, model, optimizer, done, {**extra, "spent": spent})
                 # plotting costs about a second: at the end, and at most once a minute before it
                 if done == stop or time.perf_counter() - t_plot > 60:
                     plot_loss_log(out / f"loss_stage{cfg.stage}.jsonl", out / f"loss_stage{cfg.stage}.png")
@@ -265,4 +276,5 @@ def fit(
         wall_s=time.perf_counter() - t_run,
         final=final,
         resumed=start > 0,
+        earlier_cpu_s=earlier_cpu_s,
     )
