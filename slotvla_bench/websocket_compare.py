@@ -1,12 +1,14 @@
 """SlotVLA Serve against a plain websocket + msgpack policy server, same checkpoint, same client load.
 
     python -m slotvla_bench.websocket_compare --checkpoint checkpoints/slotvla-orc-tiny \
-        [--clients 1,4,16] [--steps 100] [--rounds 1] [--json FILE]
+        [--clients 1,4,16] [--steps 100] [--rounds 3] [--json FILE]
 
 Starts both servers on loopback (`slotvla serve` on its defaults, `slotvla_bench/websocket_server.py` with
 its one torch thread), then for each load C runs C client threads in this process, one episode of
 `--steps` steps each, against the websocket server, `slotvla serve` over unary Act and over
-StreamEpisode, in turn, so the machine's drift hits all three alike. Prints calls/s (all calls over the
+StreamEpisode, in turn, so the machine's drift hits all three alike; three such rounds by default, the
+best of each kept, since this project's VM has stretches of minutes at half speed that one 3-second
+run of one server can fall into alone. Prints calls/s (all calls over the
 wall time) and the p50 round trip side by side, and one JSON object with `--json`.
 """
 
@@ -133,7 +135,7 @@ def main() -> None:
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--clients", default="1,4,16", help="comma-separated client counts (default 1,4,16)")
     p.add_argument("--steps", type=int, default=100, help="timed steps per client (default 100)")
-    p.add_argument("--rounds", type=int, default=1, help="rounds per load; the best of each server is kept")
+    p.add_argument("--rounds", type=int, default=3, help="rounds per load; the best of each server is kept")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the JSON object here ('-': stdout)")
     args = p.parse_args()
     try:
