@@ -43,7 +43,7 @@ from slotvla.libero.goals import (
     plan_from_goal,
     step_predicate,
 )
-from slotvla.libero.motion import CLOSE, OPEN, ExpertConfig, Hand
+from slotvla.libero.motion import CLOSE, OPEN, ExpertConfig, Hand, stalled
 from slotvla.libero.scene import Scene
 
 __all__ = ["ExpertConfig", "ScriptedExpert", "UnsupportedTask"]
@@ -53,6 +53,7 @@ HANDLE_BAND = 0.035  # a handle's top is within this of its object's top (m)
 DRAWER_PLACE_INSET = 0.045  # m: an object put in a drawer goes this far inside the region's front edge
 SPREAD = 0.1  # m between the bodies of objects put side by side on one region
 HANDLE_DEPTH = 0.015  # the fingers close this far below a handle's top
+CARRY_STALL_TOL = 0.03  # m: a carry that stalls this near its goal over the target is taken as there
 
 
 class ScriptedExpert:
@@ -210,6 +211,7 @@ class ScriptedExpert:
         carry_z = max(sc.eef_pos()[2], target_top + cfg.clearance + below)
         grip = sc.eef_pos() - sc.body_pos(step.obj)  # the held object's offset from the hand
         yield from self.hand.move(np.r_[sc.eef_pos()[:2], carry_z], CLOSE, None, tol=0.02)
+        errors: list[float] = []
         for _ in range(cfg.waypoint_steps * 2):
             offset = sc.eef_pos()[:2] - sc.body_pos(step.obj)[:2]
             if np.linalg.norm(sc.eef_pos() - sc.body_pos(step.obj) - grip) > 0.04:
@@ -218,15 +220,23 @@ class ScriptedExpert:
                     yield self.hand.hold(OPEN)
                 return False
             goal = np.r_[target_xy + offset, carry_z]
-            if np.linalg.norm(goal - sc.eef_pos()) < cfg.tol:
+            errors.append(float(np.linalg.norm(goal - sc.eef_pos())))
+            # Near enough, or stuck a centimetre short: a bowl lifted out of a top drawer is carried high, and
+            # over a far plate the arm then stands stretched, its elbow at the joint limit (seen for 150 steps).
+            if errors[-1] < cfg.tol or (stalled(errors) and errors[-1] < CARRY_STALL_TOL):
                 break
             yield self.hand.toward(goal, CLOSE, None)
         release = target_top + cfg.release_height + (0.02 if step.relation == "in" else 0.0)
+        errors = []
         for _ in range(cfg.waypoint_steps):
             if sc.box(step.obj).lo[2] <= release:
                 break
             offset = sc.eef_pos()[:2] - sc.body_pos(step.obj)[:2]
-            yield self.hand.toward(np.r_[target_xy + offset, release + below - 0.01], CLOSE, None)
+            goal = np.r_[target_xy + offset, release + below - 0.01]
+            errors.append(float(np.linalg.norm(goal - sc.eef_pos())))
+            if stalled(errors):  # resting on something already: let go here rather than wait out the steps
+                break
+            yield self.hand.toward(goal, CLOSE, None)
         for _ in range(cfg.open_steps):
             yield self.hand.hold(OPEN)
         yield from self.hand.move(sc.eef_pos() + np.r_[0, 0, 0.08], OPEN, None, tol=0.02)

@@ -21,6 +21,11 @@ HAND_HALF_LENGTH, HAND_ABOVE_SITE, HAND_HEIGHT = 0.10, 0.024, 0.13  # the Panda 
 STALL_STEPS = 12  # a waypoint is given up when the hand came less than 2 mm closer in this many steps
 
 
+def stalled(errors: list[float], window: int = STALL_STEPS) -> bool:
+    """Whether the last `window` distances to a goal (one per step, oldest first) shrank by less than 2 mm."""
+    return len(errors) > window and errors[-window - 1] - errors[-1] < 0.002
+
+
 @dataclass(frozen=True)
 class ExpertConfig:
     """Gains and margins of the scripted expert (metres, radians, steps)."""
@@ -69,7 +74,7 @@ class Hand:
             if err < tol:
                 return
             errors.append(err)
-            if len(errors) > STALL_STEPS and errors[-STALL_STEPS - 1] - err < 0.002:
+            if stalled(errors):
                 return
             yield self.toward(goal, gripper, closing)
 
@@ -104,7 +109,7 @@ class Hand:
                 return
             errors.append(err)
             # twice the stall window of `move`: a tilted hand turns while it moves, so it is given longer
-            if len(errors) > 2 * STALL_STEPS and errors[-2 * STALL_STEPS - 1] - err < 0.002 and err < 0.05:
+            if stalled(errors, 2 * STALL_STEPS) and err < 0.05:
                 return
             yield self.toward_pose(goal, approach, closing)
 
