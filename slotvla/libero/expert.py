@@ -53,6 +53,8 @@ HANDLE_BAND = 0.035  # a handle's top is within this of its object's top (m)
 DRAWER_PLACE_INSET = 0.045  # m: an object put in a drawer goes this far inside the region's front edge
 SPREAD = 0.1  # m between the bodies of objects put side by side on one region
 HANDLE_DEPTH = 0.015  # the fingers close this far below a handle's top
+WAY_STEP = 0.02  # m between the ray-cast rows across a carried object's way
+WAY_CLEARANCE = 0.02  # m: a carried object's bottom passes this far above what stands on its way
 CARRY_STALL_TOL = 0.03  # m: a carry that stalls this near its goal over the target is taken as there
 
 
@@ -210,7 +212,13 @@ class ScriptedExpert:
         below = sc.eef_pos()[2] - sc.box(step.obj).lo[2]  # hand height above the held object's bottom
         carry_z = max(sc.eef_pos()[2], target_top + cfg.clearance + below)
         grip = sc.eef_pos() - sc.body_pos(step.obj)  # the held object's offset from the hand
-        yield from self.hand.move(np.r_[sc.eef_pos()[:2], carry_z], CLOSE, None, tol=0.02)
+        # What stands on the way is cleared too: a bowl lifted from a drawer by the lift's 8 cm still hangs
+        # below the drawer's front wall, which then pulls it out of the fingers (seen in the sim).
+        start = sc.box(step.obj).center[:2]
+        way = (target_xy - start) / (np.linalg.norm(target_xy - start) + 1e-9)
+        until, tops = self._way_tops(step.obj, target_xy)
+        yield from self.hand.move(np.r_[sc.eef_pos()[:2], max(carry_z, tops.max(initial=-np.inf) + below)], CLOSE,
+                                  None, tol=0.02)
         errors: list[float] = []
         for _ in range(cfg.waypoint_steps * 2):
             offset = sc.eef_pos()[:2] - sc.body_pos(step.obj)[:2]
@@ -219,7 +227,9 @@ class ScriptedExpert:
                 for _ in range(cfg.open_steps):
                     yield self.hand.hold(OPEN)
                 return False
-            goal = np.r_[target_xy + offset, carry_z]
+            # Over what is still ahead only: past the wall the hand comes back down to the carry height.
+            ahead = tops[until >= float(np.dot(sc.box(step.obj).center[:2] - start, way))]
+            goal = np.r_[target_xy + offset, max(carry_z, ahead.max(initial=-np.inf) + below)]
             errors.append(float(np.linalg.norm(goal - sc.eef_pos())))
             # Near enough, or stuck a centimetre short: a bowl lifted out of a top drawer is carried high, and
             # over a far plate the arm then stands stretched, its elbow at the joint limit (seen for 150 steps).
@@ -241,6 +251,27 @@ class ScriptedExpert:
             yield self.hand.hold(OPEN)
         yield from self.hand.move(sc.eef_pos() + np.r_[0, 0, 0.08], OPEN, None, tol=0.02)
         return True
+
+    def _way_tops(self, obj: str, target_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The heights the held `obj`'s bottom must clear on the straight way to `target_xy`, row by row
+        across the way (WAY_STEP apart): how far along the way (m) its centre still has each row under its
+        footprint (n,), and the tallest thing in that row plus WAY_CLEARANCE (n,). The rows of the last
+        footprint before the target are left out: there it comes down."""
+        sc = self.scene
+        box = sc.box(obj)
+        start, radius = box.center[:2], float(max(box.size[:2])) / 2
+        way = np.asarray(target_xy) - start
+        length = float(np.linalg.norm(way))
+        u = way / (length + 1e-9)
+        across = np.array([-u[1], u[0]])
+        until, tops = [], []
+        for d in np.arange(-radius, length - radius, WAY_STEP):
+            points = [start + u * d + across * a for a in np.linspace(-radius, radius, 5)]
+            top = sc.surface_top(points, float(box.hi[2]) + 0.3, float(box.lo[2]) - 0.3, exclude=obj)
+            if top is not None:
+                until.append(d + radius)
+                tops.append(top + WAY_CLEARANCE)
+        return np.asarray(until), np.asarray(tops)
 
     def _open_drawer(self, step: OpenDrawer) -> Iterator[np.ndarray]:
         # Not grasped: from above the cabinet's top and the next handle leave no room for a finger behind

@@ -150,6 +150,13 @@ class Scene:
         nothing but the robot and `exclude`."""
         return all(self.first_hit(np.r_[p, top], np.r_[p, bottom], exclude=exclude) is None for p in points)
 
+    def surface_top(self, points, top: float, bottom: float, exclude: str | None = None) -> float | None:
+        """The highest point at which vertical segments at each (2,) xy in `points`, from height `top` down
+        to `bottom`, first meet something other than the robot and `exclude`; None if none meets anything."""
+        hits = [self.first_hit(np.r_[p, top], np.r_[p, bottom], exclude=exclude) for p in points]
+        heights = [top + (bottom - top) * h for h in hits if h is not None]
+        return max(heights) if heights else None
+
     @contextmanager
     def joint_at(self, joint_name: str, value: float):
         """Look at the scene with one joint moved (e.g. a drawer opened) and put everything back after.
