@@ -192,6 +192,7 @@ def _slow(action: np.ndarray, speed: float) -> np.ndarray:
 NUDGE_SHIFTS = (0.03, 0.05, 0.07)  # m, the shortest that frees a grasp is used
 NUDGE_DEPTH = 0.02  # the fingertips go this far below a bowl's rim to push its inside wall
 LIFT_CLEARANCE = 0.25  # m above a bowl that must be free for it to be lifted out (a drawer overhangs)
+LIFT_SLIDES = (0.01, 0.02, 0.03, 0.04)  # m, a grasped object is slid the shortest that frees its lift
 
 
 def nudge_shift(expert, obj: str) -> np.ndarray | None:
@@ -212,13 +213,39 @@ def nudge_shift(expert, obj: str) -> np.ndarray | None:
 def graspable_at(expert, obj: str, spot: np.ndarray) -> bool:
     """Whether the bowl `obj`, standing at `spot`, would have nothing else on or over it up to the height
     it is carried at, and a rim grasp whose whole hand has a free way down."""
+    box = expert.scene.box(obj)
+    return liftable_at(expert, obj, spot) and bool(expert.hand.rim_sides(obj, box, spot)[1])
+
+
+def liftable_at(expert, obj: str, spot: np.ndarray, bottom: float | None = None) -> bool:
+    """Whether nothing else stands on, over or round the object `obj` (a ring a tenth wider than it) from
+    the height it is carried at down to `bottom` (default: a centimetre above its floor), were it at `spot`."""
     sc = expert.scene
     box = sc.box(obj)
     radius = float(min(box.size[0], box.size[1]) / 2) * 1.1
     ring = [spot + np.array([np.cos(a), np.sin(a)]) * radius for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
-    if not sc.column_free([spot, *ring], float(box.hi[2]) + LIFT_CLEARANCE, float(box.lo[2]) + 0.01, obj):
-        return False
-    return bool(expert.hand.rim_sides(obj, box, spot)[1])
+    bottom = float(box.lo[2]) + 0.01 if bottom is None else bottom
+    return sc.column_free([spot, *ring], float(box.hi[2]) + LIFT_CLEARANCE, bottom, obj)
+
+
+def lift_slide(expert, obj: str) -> np.ndarray:
+    """(2,) the shortest slide (LIFT_SLIDES) after which nothing overhangs the object `obj`: zero if
+    nothing reaches over its rim's height where it stands (or no listed slide frees it), else a shift to a
+    spot free all the way down to its floor.
+
+    A bowl at the back of libero_spatial's top drawer stands with its rim 2 mm in front of the cabinet's
+    top panel; lifted there by one side of its rim it tilts, catches under the panel and slips out of the
+    fingers (seen in the sim), so the grasping hand first slides it forward along the drawer's floor."""
+    box = expert.scene.box(obj)
+    center = box.center[:2]
+    if liftable_at(expert, obj, center, bottom=float(box.hi[2])):
+        return np.zeros(2)
+    for shift in LIFT_SLIDES:
+        for k in range(12):
+            d = np.array([np.cos(np.pi / 6 * k), np.sin(np.pi / 6 * k)])
+            if liftable_at(expert, obj, center + d * shift):
+                return d * shift
+    return np.zeros(2)
 
 
 def nudge(expert, obj: str, shift: np.ndarray) -> Iterator[np.ndarray]:

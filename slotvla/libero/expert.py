@@ -27,6 +27,7 @@ from slotvla.libero.articulated import (
     Knob,
     close_door,
     close_drawer,
+    lift_slide,
     nudge,
     nudge_shift,
     open_drawer,
@@ -193,6 +194,7 @@ class ScriptedExpert:
         if obj in self._by_handle:
             handle = sc.geom_box(np.array([self._handle(obj)]))
             grasp_z = float(handle.hi[2]) - HANDLE_DEPTH
+        slide = lift_slide(self, obj)  # planned with the object at rest
         above = max(box.hi[2] + cfg.approach_height, sc.eef_pos()[2])
         yield from self.hand.move(np.r_[sc.eef_pos()[:2], above], OPEN, closing, tol=0.03)
         yield from self.hand.move(np.r_[grasp_xy, above], OPEN, closing)
@@ -200,6 +202,8 @@ class ScriptedExpert:
         for _ in range(cfg.close_steps):
             yield self.hand.toward(np.r_[grasp_xy, grasp_z], CLOSE, closing)
         z0 = sc.box(obj).lo[2]
+        if np.any(slide):  # out from under what overhangs it, along its floor, before it rises
+            yield from self.hand.move(np.r_[grasp_xy + slide, grasp_z + 0.003], CLOSE, closing, tol=0.005)
         lift = np.r_[sc.eef_pos()[:2], grasp_z + 0.08]
         yield from self.hand.move(lift, CLOSE, closing, tol=0.02)
         return sc.box(obj).lo[2] > z0 + 0.03 and sc.finger_gap() > 0.002
