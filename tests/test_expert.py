@@ -125,7 +125,27 @@ def test_expert_puts_the_bowl_in_the_open_drawer_and_pushes_it_shut():
 
 
 @pytest.mark.sim
-def test_expert_refuses_the_mug_into_the_microwave_naming_the_door():
+def test_expert_lifts_the_bowl_out_of_the_top_drawer_past_the_cabinet_and_the_drawer_wall():
+    # libero_spatial: sampled state 1002 stands the bowl's rim 2 mm in front of the cabinet's top panel
+    # (lifted straight up, it caught under it and slipped out); from 1003 the lift left it below the open
+    # drawer's front wall, which pulled it out of the fingers on the way to the plate
+    from slotvla.data.recording import record_episode
+    from slotvla.libero.env import make_env, sampled_initial_state, suite_tasks
+    from slotvla.libero.expert import ScriptedExpert
+
+    name = "pick_up_the_black_bowl_in_the_top_drawer_of_the_wooden_cabinet_and_place_it_on_the_plate"
+    task = next(t for t in suite_tasks("libero_spatial") if t.name == name)
+    env = make_env(task, cameras=(), hard_reset=False)
+    try:
+        expert = ScriptedExpert.for_task(task, env)
+        outcomes = {}
+        for index in (1002, 1003):
+            episode = record_episode(env, expert, task, sampled_initial_state(env, index), index, reset=False)
+            outcomes[index] = (episode.success, episode.steps)
+    finally:
+        env.close()
+    assert all(ok for ok, _ in outcomes.values()), f"(success, steps) per sampled state: {outcomes}"
+
     from slotvla.libero.env import make_env
     from slotvla.libero.expert import ScriptedExpert
 
