@@ -193,6 +193,7 @@ NUDGE_SHIFTS = (0.03, 0.05, 0.07)  # m, the shortest that frees a grasp is used
 NUDGE_DEPTH = 0.02  # the fingertips go this far below a bowl's rim to push its inside wall
 LIFT_CLEARANCE = 0.25  # m above a bowl that must be free for it to be lifted out (a drawer overhangs)
 LIFT_SLIDES = (0.01, 0.02, 0.03, 0.04)  # m, a grasped object is slid the shortest that frees its lift
+LIFT_SLIDE_BAND = 0.05  # m above a rim: something whose top is this close over it is slid out from under
 
 
 def nudge_shift(expert, obj: str) -> np.ndarray | None:
@@ -217,28 +218,34 @@ def graspable_at(expert, obj: str, spot: np.ndarray) -> bool:
     return liftable_at(expert, obj, spot) and bool(expert.hand.rim_sides(obj, box, spot)[1])
 
 
-def liftable_at(expert, obj: str, spot: np.ndarray, bottom: float | None = None) -> bool:
+def liftable_at(expert, obj: str, spot: np.ndarray) -> bool:
     """Whether nothing else stands on, over or round the object `obj` (a ring a tenth wider than it) from
-    the height it is carried at down to `bottom` (default: a centimetre above its floor), were it at `spot`."""
+    the height it is carried at down to a centimetre above its floor, were it at `spot`."""
     sc = expert.scene
     box = sc.box(obj)
     radius = float(min(box.size[0], box.size[1]) / 2) * 1.1
     ring = [spot + np.array([np.cos(a), np.sin(a)]) * radius for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
-    bottom = float(box.lo[2]) + 0.01 if bottom is None else bottom
-    return sc.column_free([spot, *ring], float(box.hi[2]) + LIFT_CLEARANCE, bottom, obj)
+    return sc.column_free([spot, *ring], float(box.hi[2]) + LIFT_CLEARANCE, float(box.lo[2]) + 0.01, obj)
 
 
 def lift_slide(expert, obj: str) -> np.ndarray:
     """(2,) the shortest slide (LIFT_SLIDES) after which nothing overhangs the object `obj`: zero if
-    nothing reaches over its rim's height where it stands (or no listed slide frees it), else a shift to a
-    spot free all the way down to its floor.
+    nothing round its rim has its top within LIFT_SLIDE_BAND above the rim (or no listed slide frees it),
+    else a shift to a spot free all the way down to its floor.
 
     A bowl at the back of libero_spatial's top drawer stands with its rim 2 mm in front of the cabinet's
-    top panel; lifted there by one side of its rim it tilts, catches under the panel and slips out of the
-    fingers (seen in the sim), so the grasping hand first slides it forward along the drawer's floor."""
-    box = expert.scene.box(obj)
+    top panel, whose top is 1.3 cm above the rim; lifted there by one side of its rim it tilts, catches
+    under the panel and slips out of the fingers (seen in the sim), so the grasping hand first slides it
+    forward along the drawer's floor. Higher things are left alone: a bowl that stands under an open
+    drawer's floor, 11 cm up, lifts clear, and a slide loosens the grasp (seen in the sim)."""
+    sc = expert.scene
+    box = sc.box(obj)
     center = box.center[:2]
-    if liftable_at(expert, obj, center, bottom=float(box.hi[2])):
+    radius = float(min(box.size[0], box.size[1]) / 2) * 1.1
+    ring = [center + np.array([np.cos(a), np.sin(a)]) * radius for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
+    rim = float(box.hi[2])
+    tops = [sc.surface_top([p], rim + LIFT_CLEARANCE, rim, obj) for p in ring]
+    if not any(t is not None and t < rim + LIFT_SLIDE_BAND for t in tops):
         return np.zeros(2)
     for shift in LIFT_SLIDES:
         for k in range(12):
