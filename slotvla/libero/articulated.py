@@ -203,12 +203,24 @@ def nudge_shift(expert, obj: str) -> np.ndarray | None:
     center = expert.scene.box(obj).center[:2]
     if graspable_at(expert, obj, center):
         return np.zeros(2)
-    for shift in NUDGE_SHIFTS:
+    return _shortest_shift(NUDGE_SHIFTS, center, lambda spot: graspable_at(expert, obj, spot))
+
+
+def _shortest_shift(shifts, center: np.ndarray, ok) -> np.ndarray | None:
+    """(2,) the first of `shifts` (shortest first), in any of 12 directions, that takes `center` to a
+    spot where `ok(spot)`; None if none does."""
+    for shift in shifts:
         for k in range(12):
             d = np.array([np.cos(np.pi / 6 * k), np.sin(np.pi / 6 * k)])
-            if graspable_at(expert, obj, center + d * shift):
+            if ok(center + d * shift):
                 return d * shift
     return None
+
+
+def _ring(box, spot: np.ndarray) -> list[np.ndarray]:
+    """12 points round an object's footprint at `spot`, on a circle a tenth wider than its narrower side."""
+    radius = float(min(box.size[0], box.size[1]) / 2) * 1.1
+    return [spot + np.array([np.cos(a), np.sin(a)]) * radius for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
 
 
 def graspable_at(expert, obj: str, spot: np.ndarray) -> bool:
@@ -223,9 +235,7 @@ def liftable_at(expert, obj: str, spot: np.ndarray) -> bool:
     the height it is carried at down to a centimetre above its floor, were it at `spot`."""
     sc = expert.scene
     box = sc.box(obj)
-    radius = float(min(box.size[0], box.size[1]) / 2) * 1.1
-    ring = [spot + np.array([np.cos(a), np.sin(a)]) * radius for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
-    return sc.column_free([spot, *ring], float(box.hi[2]) + LIFT_CLEARANCE, float(box.lo[2]) + 0.01, obj)
+    return sc.column_free([spot, *_ring(box, spot)], float(box.hi[2]) + LIFT_CLEARANCE, float(box.lo[2]) + 0.01, obj)
 
 
 def lift_slide(expert, obj: str) -> np.ndarray:
@@ -241,18 +251,12 @@ def lift_slide(expert, obj: str) -> np.ndarray:
     sc = expert.scene
     box = sc.box(obj)
     center = box.center[:2]
-    radius = float(min(box.size[0], box.size[1]) / 2) * 1.1
-    ring = [center + np.array([np.cos(a), np.sin(a)]) * radius for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
     rim = float(box.hi[2])
-    tops = [sc.surface_top([p], rim + LIFT_CLEARANCE, rim, obj) for p in ring]
+    tops = [sc.surface_top([p], rim + LIFT_CLEARANCE, rim, obj) for p in _ring(box, center)]
     if not any(t is not None and t < rim + LIFT_SLIDE_BAND for t in tops):
         return np.zeros(2)
-    for shift in LIFT_SLIDES:
-        for k in range(12):
-            d = np.array([np.cos(np.pi / 6 * k), np.sin(np.pi / 6 * k)])
-            if liftable_at(expert, obj, center + d * shift):
-                return d * shift
-    return np.zeros(2)
+    shift = _shortest_shift(LIFT_SLIDES, center, lambda spot: liftable_at(expert, obj, spot))
+    return np.zeros(2) if shift is None else shift
 
 
 def nudge(expert, obj: str, shift: np.ndarray) -> Iterator[np.ndarray]:
