@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from slotvla.cpu_time import children_cpu_s
+    from slotvla.cpu_time import children_cpu_s, cpu_hours
     from slotvla.data.annotate import AnnotateJob, plus_path, recorded_cpu_s, run_job
     from slotvla.data.pool_events import init_worker
 
@@ -91,5 +91,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"{summary['demos']} demos, {new_frames} frames in {wall:.0f} s "
               f"({summary['frames_per_s']} frames/s, {args.workers} workers; "
               f"{summary['cpu_s_per_frame']} CPU s per frame); these files over all runs: "
-              f"{recorded_frames} frames, {recorded_cpu / 3600:.2f} CPU hours")
+              f"{recorded_frames} frames, {cpu_hours(recorded_cpu)}")
     return 0

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from slotvla.cpu_time import children_cpu_s
+    from slotvla.cpu_time import children_cpu_s, cpu_hours
     from slotvla.data import demo_file
     from slotvla.data.demos import DemoJob, run_job, success_table, write_table
     from slotvla.data.pool_events import init_worker
@@ -110,5 +110,5 @@ def run(args: argparse.Namespace) -> int:
             print(f"{head} {r['succeeded']:>3}/{r['tried']:<3} {rate:>5}  demos {r['demos']}")
         print(f"{new} new demos in {wall:.0f} s ({summary['demos_per_hour']} demos/hour, {args.workers} workers; "
               f"{summary['cpu_s_per_try']} CPU s per try); these files over all runs: "
-              f"{recorded_tries} tries, {recorded_cpu / 3600:.2f} CPU hours")
+              f"{recorded_tries} tries, {cpu_hours(recorded_cpu)}")
     return 0
