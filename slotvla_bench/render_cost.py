@@ -7,7 +7,9 @@ with MuJoCo through Mesa's llvmpipe, a CPU rasteriser whose vertex stage runs on
 one JSON object: the visual mesh faces the camera draws, and the CPU milliseconds per frame of an
 RGB + depth render (what a policy's camera costs), of an instance-segmentation render (what
 annotation adds), and of an RGB render with the visual meshes hidden (the scene without them), so
-the share of the meshes in a frame's cost can be read off.
+the share of the meshes in a frame's cost can be read off. Also the CPU seconds of an episode's reset
+(`env.reset()` and `set_init_state`) with LIBERO's hard reset, which rebuilds the model and its render
+context from the XML, against `make_env`'s default soft reset, which leaves the same env.
 """
 
 from __future__ import annotations
@@ -26,15 +28,26 @@ def cpu_ms_per_frame(render, frames: int) -> float:
     return round((time.process_time() - start) / frames * 1000, 2)
 
 
+def reset_cpu_s(env, init_states, resets: int) -> float:
+    """Mean CPU seconds of `env.reset()` then `set_init_state`, over `resets` resets after a first one."""
+    env.reset()
+    start = time.process_time()
+    for i in range(resets):
+        env.reset()
+        env.set_init_state(init_states[i % len(init_states)])
+    return round((time.process_time() - start) / resets, 3)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--suite", default="libero_object")
     p.add_argument("--task", type=int, default=1, help="table number (alphabetical order, from 1)")
     p.add_argument("--size", type=int, default=128, help="image height and width in pixels")
     p.add_argument("--frames", type=int, default=30, help="timed renders per measurement")
+    p.add_argument("--resets", type=int, default=3, help="timed resets per reset measurement")
     args = p.parse_args()
-    if args.frames < 1 or args.size < 1:
-        p.error(f"--frames {args.frames} and --size {args.size} must both be >= 1")
+    if min(args.frames, args.size, args.resets) < 1:
+        p.error(f"--frames {args.frames}, --size {args.size} and --resets {args.resets} must all be >= 1")
 
     from slotvla.libero.env import initial_states, make_env, parse_task_list
     from slotvla.libero.process_setup import prepare_libero_process
@@ -80,6 +93,12 @@ def main() -> None:
             context.vopt.geomgroup[g] = v
     finally:
         env.close()
+    for name, hard in (("hard_reset_cpu_s", True), ("soft_reset_cpu_s", False)):
+        env = make_env(task, cameras=("agentview",), image_size=args.size, hard_reset=hard)
+        try:
+            out[name] = reset_cpu_s(env, initial_states(task), args.resets)
+        finally:
+            env.close()
     print(json.dumps(out))
 
 

@@ -40,11 +40,7 @@ def record_episode(
 
     max_steps = MAX_POLICY_STEPS[task.suite] if max_steps is None else max_steps
     if reset:
-        env.reset()
-    # robosuite keeps a gripper's command across resets, and the fingers ramp from it: start from a fresh
-    # gripper's, or the settled state depends on how the previous episode ended.
-    for robot in env.env.robots:
-        robot.gripper.current_action = np.zeros(robot.gripper.dof)
+        env.reset()  # `make_env`'s reset also clears the grippers' last command, as a fresh env has it
     obs = env.set_init_state(init_state)
     fixtures = fixture_poses(env)
     for _ in range(SETTLE_STEPS):

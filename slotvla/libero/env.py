@@ -154,20 +154,25 @@ def make_env(
     image_size: int = 128,
     depth: bool = False,
     segmentation: str | None = None,
+    hard_reset: bool = False,
     **kwargs: Any,
 ):
     """An OffScreenRenderEnv that renders only `cameras` at `image_size` (none at all when empty).
 
     Rendering is most of a step's cost on a CPU, so the caller asks only for what it uses.
     `segmentation="instance"` adds `{camera}_segmentation_instance`; `depth` adds `{camera}_depth`.
+
+    `hard_reset=False` (the default): `reset()` keeps the compiled model and its render context, where
+    LIBERO's own envs rebuild both from the XML at every reset (about 2.2 CPU s a reset here, against
+    0.2). The env's `reset()` first puts what a rebuilt model would not carry over back as a new one
+    has it, the fixtures' poses and the grippers' last command, so that a reset followed by
+    `set_init_state` gives bit-identical states and images to LIBERO's hard reset
+    (`tests/test_env_reset.py`).
     """
     prepare_libero_process()
-    from libero.libero.envs.env_wrapper import ControlEnv
 
     cams = list(cameras)
-    # ControlEnv rather than OffScreenRenderEnv: the latter forces an offscreen renderer even when
-    # no camera is asked for (the scripted expert needs none).
-    return ControlEnv(
+    return _env_class()(
         bddl_file_name=task.bddl_path,
         camera_names=cams or ["agentview"],
         use_camera_obs=bool(cams),
@@ -177,5 +182,34 @@ def make_env(
         camera_widths=image_size,
         camera_depths=depth,
         camera_segmentations=segmentation,
+        hard_reset=hard_reset,
         **kwargs,
     )
+
+
+def _env_class():
+    """LIBERO's ControlEnv with a soft reset that leaves the env as a hard one does (see `make_env`).
+
+    ControlEnv rather than OffScreenRenderEnv: the latter forces an offscreen renderer even when no
+    camera is asked for (the scripted expert needs none). Defined on first use: LIBERO is imported
+    only inside the process that makes the env.
+    """
+    global _ENV_CLASS
+    if _ENV_CLASS is None:
+        from libero.libero.envs.env_wrapper import ControlEnv
+
+        class SoftResetEnv(ControlEnv):
+            def reset(self):
+                if not self.env.hard_reset:
+                    unplace_fixtures(self)  # LIBERO places them relative to where they stand
+                obs = super().reset()
+                # robosuite keeps a gripper's command across soft resets, and the fingers ramp from it.
+                for robot in self.env.robots:
+                    robot.gripper.current_action = np.zeros(robot.gripper.dof)
+                return obs
+
+        _ENV_CLASS = SoftResetEnv
+    return _ENV_CLASS
+
+
+_ENV_CLASS = None
