@@ -29,7 +29,7 @@ cd "$(dirname "$0")/.."
 
 WHAT=${1:-all}
 DATA=${DATA:-data/main_table}          # as pipelines/main_table.sh: demos/ and libero_plus/
-RUNS=${RUNS:-runs/main_table}          # as pipelines/main_table.sh: its libero_goal/ holds s1, orc, oc
+RUNS=${RUNS:-checkpoints/main_table}   # as pipelines/main_table.sh: its libero_goal/ holds s1, orc, oc
 SUITE=libero_goal                      # the paper's ablations are on L-Goal only
 MAIN=$RUNS/$SUITE
 ABL=${ABL:-$MAIN/ablations}            # ablated checkpoints and their evaluation folders

@@ -14,7 +14,9 @@ cd "$(dirname "$0")/.."
 
 WHAT=${1:-all}
 DATA=${DATA:-data/main_table}          # demos/ and libero_plus/ (large: not in git)
-RUNS=${RUNS:-runs/main_table}          # checkpoints and evaluation folders
+RUNS=${RUNS:-checkpoints/main_table}   # checkpoints and evaluation folders: in git but for each run's
+                                       # train_state_stage*/ (.gitignore), so a finished run or a part-done
+                                       # evaluation, once committed, resumes on any clone
 SUITES=${SUITES:-"libero_object libero_goal"}
 PER_TASK=${PER_TASK:-50}
 S1_STEPS=${S1_STEPS:-6000}             # stage 1 (shared by ORC and OC)
