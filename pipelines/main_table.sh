@@ -37,13 +37,15 @@ max_tries_of() { case $1 in libero_goal) echo 90 ;; *) echo 75 ;; esac; }  # lib
 source pipelines/lib/checkpoints.sh  # finished
 
 data() {
+  # The data stays in DATA; what it cost and its statistics go to RUNS, to be committed with the models.
   for suite in $SUITES; do
+    mkdir -p "$RUNS/$suite"
     slotvla demos --suite "$suite" --per-task "$PER_TASK" --max-tries "$(max_tries_of "$suite")" \
-      --init-states sampled --workers "$WORKERS" --out "$DATA/demos" --json "$DATA/demos_$suite.json"
+      --init-states sampled --workers "$WORKERS" --out "$DATA/demos" --json "$RUNS/$suite/demos.json"
     slotvla annotate --demos "$DATA/demos" --suite "$suite" --out "$DATA/libero_plus" --per-task "$PER_TASK" \
-      --workers "$WORKERS" --json "$DATA/annotate_$suite.json"
+      --workers "$WORKERS" --json "$RUNS/$suite/annotate.json"
   done
-  slotvla stats "$DATA/libero_plus" --json > "$DATA/libero_plus_stats.json"
+  slotvla stats "$DATA/libero_plus" --json > "$RUNS/libero_plus_stats.json"
 }
 
 train() {
