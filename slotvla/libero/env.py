@@ -6,6 +6,7 @@ worker itself (spawn start method). Imports of LIBERO happen inside the function
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 from typing import Any
@@ -96,18 +97,13 @@ def sampled_initial_state(env, index: int) -> np.ndarray:
     `env.reset()` places every object with the BDDL regions' samplers and adds the robot's
     initialisation noise, all from numpy's global generator, which is seeded here and restored after.
 
-    LIBERO places an object that goes in or on a fixture (a bowl in a drawer, on a cabinet) at the
-    fixture's placement plus the region site's position in the model as it stands, which is relative only
-    while the fixture is where a freshly loaded model has it (the origin, unrotated); after a soft reset it
-    adds the fixture's previous position in too (such a bowl starts a metre above the cabinet, in another
-    place each call). So the fixtures are put back there first. A fixture's pose is no part of the state
-    (the reset writes it into `model.body_pos`), so the env is left with its fixtures where this state has
-    them: load the state with no further `env.reset()` (`record_episode(..., reset=False)`), which would
-    move them again.
+    A fixture's pose is no part of the state (the reset writes it into `model.body_pos`), so the env is
+    left with its fixtures where this state has them: load the state with no further `env.reset()`
+    (`record_episode(..., reset=False)`), which would move them again. `env` is one `make_env` made,
+    whose reset first puts the fixtures back where a freshly loaded model has them (see there).
     """
     if index < SAMPLED_INIT_BASE:
         raise ValueError(f"sampled initial-state index {index} is below {SAMPLED_INIT_BASE}: those name fixed states")
-    unplace_fixtures(env)
     saved = np.random.get_state()
     np.random.seed(index)
     try:
@@ -187,6 +183,7 @@ def make_env(
     )
 
 
+@functools.cache
 def _env_class():
     """LIBERO's ControlEnv with a soft reset that leaves the env as a hard one does (see `make_env`).
 
@@ -194,22 +191,20 @@ def _env_class():
     camera is asked for (the scripted expert needs none). Defined on first use: LIBERO is imported
     only inside the process that makes the env.
     """
-    global _ENV_CLASS
-    if _ENV_CLASS is None:
-        from libero.libero.envs.env_wrapper import ControlEnv
+    from libero.libero.envs.env_wrapper import ControlEnv
 
-        class SoftResetEnv(ControlEnv):
-            def reset(self):
-                if not self.env.hard_reset:
-                    unplace_fixtures(self)  # LIBERO places them relative to where they stand
-                obs = super().reset()
-                # robosuite keeps a gripper's command across soft resets, and the fingers ramp from it.
-                for robot in self.env.robots:
-                    robot.gripper.current_action = np.zeros(robot.gripper.dof)
-                return obs
+    class SoftResetEnv(ControlEnv):
+        def reset(self):
+            if not self.env.hard_reset:
+                # LIBERO places an object that goes in or on a fixture (a bowl in a drawer) at the
+                # fixture's placement plus the region site's position in the model as it stands, which
+                # is relative only while the fixture is at the origin, unrotated, as a freshly loaded
+                # model has it; after a plain soft reset such a bowl starts a metre above the cabinet.
+                unplace_fixtures(self)
+            obs = super().reset()
+            # robosuite keeps a gripper's command across soft resets, and the fingers ramp from it.
+            for robot in self.env.robots:
+                robot.gripper.current_action = np.zeros(robot.gripper.dof)
+            return obs
 
-        _ENV_CLASS = SoftResetEnv
-    return _ENV_CLASS
-
-
-_ENV_CLASS = None
+    return SoftResetEnv
