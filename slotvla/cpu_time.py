@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import resource
 
 
@@ -17,6 +18,18 @@ def process_cpu_s() -> float:
     for (pool workers, data-loader workers, spawned evaluation workers once joined)."""
     own = resource.getrusage(resource.RUSAGE_SELF)
     return own.ru_utime + own.ru_stime + children_cpu_s()
+
+
+def pid_cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of another live process (all its threads), from /proc; None where
+    that cannot be read (not Linux, or the process is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            text = f.read()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2 :].split()  # the command name may hold spaces and parentheses
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime in clock ticks
 
 
 def cpu_hours(cpu_s: float) -> str:

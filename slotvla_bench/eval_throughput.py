@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from slotvla.cpu_time import pid_cpu_s
 from slotvla.libero.protocol import DUMMY_ACTION
 
 
@@ -99,11 +100,14 @@ def steady_rate(records: list[dict], skip_first: int = 0) -> float:
 
 
 def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps: int, workers: int,
-                     inflight: int, repeats: int = 1, deadline_s: float = 10.0) -> dict:
+                     inflight: int, repeats: int = 1, deadline_s: float = 10.0,
+                     server_pid: int | None = None) -> dict:
     """Env steps/s of `workers` workers with the served policy at `target`, against the same workers
     with the zero action in-process rendering the same cameras (the simulator-only limit).
 
-    The two runs alternate `repeats` times and the best of each is kept, as in `camera_bench`.
+    The two runs alternate `repeats` times and the best of each is kept, as in `camera_bench`. With
+    `server_pid` (a server on this machine), each served run also reports the server's CPU ms per
+    policy step, all its threads: what serving takes from the simulators' cores.
     """
     from slotvla_client import PolicyClient
     from slotvla_eval.config import EvalConfig, PolicyConfig, WorkerConfig
@@ -119,23 +123,35 @@ def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps
     out: dict = {"workers": workers, "inflight": inflight, "suite": suite, "tasks": tasks, "trials": trials,
                  "max_policy_steps": max_steps, "repeats": repeats, "cameras": list(cameras), "image_size": size}
     rates: dict[str, list[float]] = {}
+    cpu_ms: list[float] = []
     for _ in range(repeats):
         for name, policy in policies.items():
+            cpu_before = pid_cpu_s(server_pid) if server_pid is not None and name == "served" else None
             with tempfile.TemporaryDirectory(prefix=f"slotvla-bench-{name}-") as d:
                 wcfg = WorkerConfig(policy=policy, inflight=inflight, max_policy_steps=max_steps)
                 cfg = EvalConfig(suite=suite, tasks=tasks, trials=trials, workers=workers, out=d,
                                  worker=wcfg, progress=False)
                 summary = run_eval(cfg, write_plots_files=False)
                 records = read_jsonl(Path(d) / "episodes.jsonl")
+            cpu_after = pid_cpu_s(server_pid) if cpu_before is not None else None
             rate = round(steady_rate(records, skip_first=inflight), 2)
             o = summary["overall"]
             rates.setdefault(name, []).append(rate)
+            server_ms = None
+            if cpu_before is not None and cpu_after is not None:
+                policy_steps = sum(r["steps"] for r in records)
+                server_ms = round((cpu_after - cpu_before) / max(1, policy_steps) * 1e3, 2)
+                cpu_ms.append(server_ms)
             if name not in out or rate > out[name]["env_steps_per_s"]:
                 out[name] = {"env_steps_per_s": rate, "errors": o["errors"], "episodes": o["episodes"],
                              "policy_latency_ms": o["policy_latency_ms"],
                              "visual_tokens_per_step": o["visual_tokens_per_step"],
                              "mean_batch_size": o.get("mean_batch_size")}
+                if server_ms is not None:
+                    out[name]["server_cpu_ms_per_policy_step"] = server_ms
             out[name]["each_run_env_steps_per_s"] = rates[name]
+            if name == "served" and cpu_ms:
+                out[name]["each_run_server_cpu_ms_per_policy_step"] = cpu_ms
     out["ratio"] = round(out["served"]["env_steps_per_s"] / out["zero"]["env_steps_per_s"], 3)
     out["goal"] = 0.85
     return out

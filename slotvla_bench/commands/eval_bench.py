@@ -57,7 +57,9 @@ def _report(result: dict) -> str:
                      f"{s['served']['env_steps_per_s']} steps/s vs zero action "
                      f"{s['zero']['env_steps_per_s']} steps/s: {s['ratio']}x (goal >= {s['goal']}x); "
                      f"served latency p50 {lat['p50']} ms p99 {lat['p99']} ms, "
-                     f"mean batch {s['served'].get('mean_batch_size')}")
+                     f"mean batch {s['served'].get('mean_batch_size')}"
+                     + (f", server CPU {s['served']['server_cpu_ms_per_policy_step']} ms per policy step"
+                        if "server_cpu_ms_per_policy_step" in s["served"] else ""))
     return "\n".join(lines)
 
 
@@ -103,4 +105,5 @@ def _measure(args: argparse.Namespace, result: dict) -> None:
         if args.what in ("all", "served"):
             print(f"measuring env steps/s: served vs zero action, {args.workers} workers ...", file=sys.stderr)
             result["served"] = throughput_bench(target, args.suite, args.tasks, args.trials, args.max_steps,
-                                                args.workers, args.inflight, args.repeats)
+                                                args.workers, args.inflight, args.repeats,
+                                                server_pid=server.pid if server is not None else None)
