@@ -107,7 +107,9 @@ def throughput_bench(target: str, suite: str, tasks: str, trials: int, max_steps
 
     The two runs alternate `repeats` times and the best of each is kept, as in `camera_bench`. With
     `server_pid` (a server on this machine), each served run also reports the server's CPU ms per
-    policy step, all its threads: what serving takes from the simulators' cores.
+    policy step, all its threads: what serving takes from the simulators' cores. It is read over the
+    whole run (the workers' start and env creation included, while the server idles) and divided by the
+    policy steps of the records (a restarted episode counts its last attempt): an upper bound.
     """
     from slotvla_client import PolicyClient
     from slotvla_eval.config import EvalConfig, PolicyConfig, WorkerConfig
