@@ -13,6 +13,7 @@ from slotvla_client._proto import policy_pb2 as pb
 from slotvla_client.images import encode_observation
 from slotvla_server.app import ServerThread
 from slotvla_server.settings import ServerSettings
+from slotvla_server.torch_threads import usable_cores
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +70,11 @@ def test_scrape_matches_the_calls_made(policy):
             assert m[(f"{name}_count", ())] == 6, name
         assert m[("slotvla_batch_size_sum", ())] == 6  # every computed step sits in exactly one batch
         assert 3 <= m[("slotvla_batch_size_count", ())] <= 6
+        # every model step is counted once, under the thread count the server's plan gave it
+        by_threads = {dict(labels)["threads"]: v for (name, labels), v in m.items()
+                      if name == "slotvla_model_step_seconds_count"}
+        assert by_threads and set(by_threads) <= {"1", str(usable_cores())}
+        assert sum(by_threads.values()) == m[("slotvla_batch_size_count", ())]
         tokens = policy.spec.visual_tokens_per_step
         assert m[("slotvla_visual_tokens_per_step_sum", ())] == 6 * tokens
         assert m[("slotvla_live_episodes", ())] == 1
@@ -77,3 +83,18 @@ def test_scrape_matches_the_calls_made(policy):
         assert m[("process_resident_memory_bytes", ())] > 0
         a.end()
         assert scrape(port)[("slotvla_live_episodes", ())] == 0
+
+
+def test_a_fixed_thread_count_labels_every_model_step(policy):
+    s = policy.spec.image_size
+    obs = ({c: np.zeros((s, s, 3), np.uint8) for c in policy.spec.cameras}, np.zeros(8, np.float32))
+    settings = ServerSettings(host="127.0.0.1", port=0, metrics_port=0, metrics_host="127.0.0.1", torch_threads=1,
+                              warmup=False)
+    with ServerThread(policy, settings) as srv, PolicyClient(srv.target, timeout_s=30) as client:
+        with client.start_episode("open the drawer", seed=0) as ep:
+            for _ in range(2):
+                ep.act(*obs)
+        m = scrape(srv.server.metrics_port)
+    counts = {dict(labels)["threads"]: v for (name, labels), v in m.items()
+              if name == "slotvla_model_step_seconds_count"}
+    assert counts == {"1": 2}

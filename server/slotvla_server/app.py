@@ -26,7 +26,7 @@ from .reflection import enable_reflection
 from .service import PolicyServicer, model_info
 from .sessions import SessionStore
 from .settings import ServerSettings
-from .torch_threads import measure_thread_plan, usable_cores, zero_input_step
+from .torch_threads import ThreadPlan, measure_thread_plan, usable_cores, zero_input_step
 
 log = logging.getLogger("slotvla_server")
 
@@ -53,7 +53,7 @@ class PolicyServer:
             s.max_batch,
             s.max_delay_s,
             expected=lambda: self.store.active(ACTIVE_WINDOW_S),
-            on_batch=lambda size, seconds: self.metrics.batch_size.observe(size),
+            on_batch=self._observe_batch,
             inline_lone_steps=s.inline_lone_steps,
             # a CPU's cores belong to the step while it runs; a GPU step leaves the loop free meanwhile
             model_thread=s.device != "cpu",
@@ -120,6 +120,8 @@ class PolicyServer:
         await server.start()
         if s.metrics_port >= 0:
             self.metrics_port = self.metrics.serve(s.metrics_address, s.metrics_port)
+        if s.torch_threads is not None and s.device == "cpu":
+            self.batcher.thread_plan = ThreadPlan.fixed(s.torch_threads)  # so the metrics name the count
         if s.warmup:
             await self._warmup()
         for name in ("", SERVICE_NAME):
@@ -137,6 +139,11 @@ class PolicyServer:
             s.max_batch,
             s.max_delay_ms,
         )
+
+    def _observe_batch(self, size: int, seconds: float) -> None:
+        self.metrics.batch_size.observe(size)
+        if self.batcher.step_threads is not None:
+            self.metrics.model_step.labels(threads=str(self.batcher.step_threads)).observe(seconds)
 
     async def _warmup(self) -> None:
         """A few model steps at batch 1 and max_batch, so the first real call is not the slow one."""

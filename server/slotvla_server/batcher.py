@@ -96,6 +96,7 @@ class DynamicBatcher:
         self.inline_lone_steps = inline_lone_steps
         self.thread_plan = thread_plan
         self.inline_steps = 0  # lone episodes' steps run at once by `step_now`, without the queue
+        self.step_threads: int | None = None  # torch threads the last model step ran with (None: no plan)
         self._pending: collections.deque[_Item] = collections.deque()
         self._step_s = 0.0  # how long the last model step took: the longest a batch waits to fill
         self._executor = ThreadPoolExecutor(1, thread_name_prefix="slotvla-model") if model_thread else None
@@ -188,8 +189,7 @@ class DynamicBatcher:
         """Stack the batch and run one policy step -> (BatchStepResult, seconds)."""
         images = np.stack([it.images for it in batch])  # (B, n_cameras, H, W, 3) uint8
         proprio = np.stack([it.proprio for it in batch])  # (B, proprio_dim) float32
-        if self.thread_plan is not None:
-            self.thread_plan.apply(len(batch))
+        self.step_threads = self.thread_plan.apply(len(batch)) if self.thread_plan is not None else None
         t0 = time.perf_counter()
         result = self.policy.step([it.state for it in batch], images, proprio, explain=any(it.explain for it in batch))
         self._step_s = time.perf_counter() - t0

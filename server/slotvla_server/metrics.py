@@ -40,6 +40,15 @@ class ServerMetrics:
             "slotvla_act_latency_seconds", "Act: whole call inside the server", buckets=_LATENCY_BUCKETS, registry=r
         )
         self.batch_size = Histogram("slotvla_batch_size", "episodes per model step", buckets=_BATCH_BUCKETS, registry=r)
+        # By thread count: the thread plan picks one per step from the load, and a team that runs slower
+        # than one thread under some load shows here first (docs/benchmarks.md#on-another-vm).
+        self.model_step = Histogram(
+            "slotvla_model_step_seconds",
+            "one batched model step, by the torch intra-op threads it ran with (CPU)",
+            ["threads"],
+            buckets=_LATENCY_BUCKETS,
+            registry=r,
+        )
         self.visual_tokens = Histogram(
             "slotvla_visual_tokens_per_step",
             "visual tokens the decoder saw per Act",

@@ -166,8 +166,8 @@ class ThreadPlan:
         """The same count for every step (`--torch-threads N`, or one usable core)."""
         return cls(threads, threads)
 
-    def apply(self, rows: int) -> None:
-        """Before a step of `rows` rows, on the thread that runs it: set torch's thread count."""
+    def apply(self, rows: int) -> int:
+        """Before a step of `rows` rows, on the thread that runs it: set torch's thread count; returns it."""
         threads = self.lone if rows == 1 else self.batch
         if threads > 1 and self.others is not None:
             free = self.cores - self.others.busy_cores()
@@ -177,6 +177,7 @@ class ThreadPlan:
 
             torch.set_num_threads(threads)
             self._current = threads
+        return threads
 
     def describe(self) -> str:
         """One line for the log, with the timings it was chosen from."""
