@@ -73,7 +73,8 @@ def test_scrape_matches_the_calls_made(policy):
         # every model step is counted once, under the thread count the server's plan gave it
         by_threads = {dict(labels)["threads"]: v for (name, labels), v in m.items()
                       if name == "slotvla_model_step_seconds_count"}
-        assert by_threads and set(by_threads) <= {"1", str(usable_cores())}
+        # (fewer than all cores where other processes keep some busy: ThreadPlan.apply)
+        assert by_threads and all(1 <= int(t) <= usable_cores() for t in by_threads)
         assert sum(by_threads.values()) == m[("slotvla_batch_size_count", ())]
         tokens = policy.spec.visual_tokens_per_step
         assert m[("slotvla_visual_tokens_per_step_sum", ())] == 6 * tokens
@@ -86,15 +87,21 @@ def test_scrape_matches_the_calls_made(policy):
 
 
 def test_a_fixed_thread_count_labels_every_model_step(policy):
+    import torch
+
+    threads_before = torch.get_num_threads()  # the server sets torch's count; give it back to later tests
     s = policy.spec.image_size
     obs = ({c: np.zeros((s, s, 3), np.uint8) for c in policy.spec.cameras}, np.zeros(8, np.float32))
     settings = ServerSettings(host="127.0.0.1", port=0, metrics_port=0, metrics_host="127.0.0.1", torch_threads=1,
                               warmup=False)
-    with ServerThread(policy, settings) as srv, PolicyClient(srv.target, timeout_s=30) as client:
-        with client.start_episode("open the drawer", seed=0) as ep:
-            for _ in range(2):
-                ep.act(*obs)
-        m = scrape(srv.server.metrics_port)
+    try:
+        with ServerThread(policy, settings) as srv, PolicyClient(srv.target, timeout_s=30) as client:
+            with client.start_episode("open the drawer", seed=0) as ep:
+                for _ in range(2):
+                    ep.act(*obs)
+            m = scrape(srv.server.metrics_port)
+    finally:
+        torch.set_num_threads(threads_before)
     counts = {dict(labels)["threads"]: v for (name, labels), v in m.items()
               if name == "slotvla_model_step_seconds_count"}
     assert counts == {"1": 2}

@@ -121,7 +121,9 @@ class PolicyServer:
         if s.metrics_port >= 0:
             self.metrics_port = self.metrics.serve(s.metrics_address, s.metrics_port)
         if s.torch_threads is not None and s.device == "cpu":
-            self.batcher.thread_plan = ThreadPlan.fixed(s.torch_threads)  # so the metrics name the count
+            # so the metrics name the count; applied now, where the model runs, so warm-up steps use it too
+            self.batcher.thread_plan = ThreadPlan.fixed(s.torch_threads)
+            await self.batcher.run(self.batcher.thread_plan.apply, 1)
         if s.warmup:
             await self._warmup()
         for name in ("", SERVICE_NAME):
