@@ -24,6 +24,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="fixed: the suite's 50 states (the evaluation's too); sampled: fresh placements 1000.. drawn by "
         "LIBERO's samplers, disjoint from every evaluation trial",
     )
+    p.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="std (action units) of AR(1) noise added to the executed motion, the clean action recorded "
+        "(DART; docs/data.md#noise-injection); 0: none",
+    )
+    p.add_argument(
+        "--gripper-noise",
+        type=float,
+        default=0.0,
+        metavar="RATE",
+        help="per step with the gripper commanded open, the probability that it is shut for 3-10 steps "
+        "while the open label is recorded; 0: none",
+    )
     p.add_argument("--workers", type=int, default=2, help="worker processes (spawn)")
     p.add_argument("--out", required=True, help="output folder: OUT/SUITE/TASK_demo.hdf5")
     p.add_argument("--first", type=int, default=20, help="success rate is measured over the first FIRST states tried")
@@ -36,14 +52,20 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from slotvla.cpu_time import children_cpu_s, cpu_hours
+    from slotvla.data.action_noise import ActionNoise
     from slotvla.data import demo_file
     from slotvla.data.demos import DemoJob, run_job, success_table, write_table
     from slotvla.data.pool_events import init_worker
     from slotvla.libero.env import parse_task_list
 
+    try:
+        noise = ActionNoise(sigma=args.action_noise, gripper_rate=args.gripper_noise)
+    except ValueError as e:
+        print(f"slotvla demos: --action-noise / --gripper-noise: {e}", file=sys.stderr)
+        return 2
     with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints; stdout is for --json
         jobs = [
-            DemoJob(args.out, suite, t.task_id, args.per_task, args.max_tries, args.init_states)
+            DemoJob(args.out, suite, t.task_id, args.per_task, args.max_tries, args.init_states, noise)
             for suite in args.suite
             for t in parse_task_list(suite, args.tasks)
         ]
@@ -85,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
     summary = {
         "out": args.out,
         "workers": args.workers,
+        "action_noise": noise.as_dict() if noise.active else None,
         "new_demos": new,
         "new_tries": tries,
         "wall_s": round(wall, 1),

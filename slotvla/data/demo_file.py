@@ -5,6 +5,8 @@
                                   task_name, tries (JSON {init_index: [success, steps]})
       data/demo_N/         attrs: num_samples, init_index, fixtures (JSON {name: [x, y, z, qw, qx, qy, qz]})
         actions (T, 7)  states (T, state_dim)  rewards (T,)  dones (T,)  robot_states (T, 9)
+        executed_actions (T, 7): only in a file recorded with action noise (attr action_noise, JSON):
+                         what ran; `actions` are then the expert's clean labels
         obs/{ee_pos, ee_ori, ee_states, gripper_states, joint_states}
 
 Original LIBERO demo files have the same groups (plus images under obs/), so both kinds go through
@@ -48,13 +50,26 @@ def open_h5(path: str | os.PathLike, mode: str = "r", wait_s: float = 300.0):
 _open = open_h5
 
 
-def init_file(path: Path, task, env_kwargs: dict) -> None:
-    """Create the file with the env metadata LIBERO's replay scripts read, unless it exists."""
+def init_file(path: Path, task, env_kwargs: dict, action_noise: dict | None = None) -> None:
+    """Create the file with the env metadata LIBERO's replay scripts read, unless it exists.
+
+    `action_noise` (ActionNoise.as_dict(), None for none) is kept in the file, and a file that exists
+    must have been recorded with the same, so that one file never mixes two kinds of demo.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
+    wanted = json.dumps(action_noise, sort_keys=True) if action_noise else ""
     with _open(path, "a") as f:
         data = f.require_group("data")
         if "env_args" in data.attrs:
+            have = str(data.attrs.get("action_noise", ""))
+            if have != wanted:
+                raise ValueError(
+                    f"{path} was recorded with action_noise {have or 'none'}, this run asks for "
+                    f"{wanted or 'none'}: give the same noise flags, or another --out"
+                )
             return
+        if wanted:
+            data.attrs["action_noise"] = wanted
         data.attrs["env_args"] = json.dumps(
             {"type": 1, "env_name": "ControlEnv", "problem_name": task.name, "env_kwargs": env_kwargs}
         )
@@ -94,6 +109,8 @@ def append_episode(path: Path, episode: RecordedEpisode, cpu_s: float = 0.0) -> 
             if episode.fixtures is not None:
                 g.attrs["fixtures"] = json.dumps(episode.fixtures)
             g.create_dataset("actions", data=episode.actions, **COMPRESSION)
+            if episode.executed_actions is not None:
+                g.create_dataset("executed_actions", data=episode.executed_actions, **COMPRESSION)
             g.create_dataset("states", data=episode.states, **COMPRESSION)
             g.create_dataset("rewards", data=episode.rewards, **COMPRESSION)
             g.create_dataset("dones", data=episode.dones, **COMPRESSION)

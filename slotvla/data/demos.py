@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from slotvla.data import demo_file
+from slotvla.data.action_noise import ActionNoise
 from slotvla.data.pool_events import emit
 
 # Only the arguments of make_env that change the physics; replay builds the same env from these.
@@ -32,6 +33,7 @@ class DemoJob:
     per_task: int
     max_tries: int  # initial states tried at most (the suites have 50 fixed ones)
     init_states: str = "fixed"  # "fixed": the suite's states 0..; "sampled": fresh placements 1000..
+    noise: ActionNoise = ActionNoise()  # injected into the executed actions; the clean ones are recorded
 
 
 def run_job(job: DemoJob) -> dict:
@@ -67,7 +69,7 @@ def run_job(job: DemoJob) -> dict:
         env.close()
         emit(("skip", task.name, job.per_task))
         return result | {"unsupported": str(e)}
-    demo_file.init_file(path, task, ENV_KWARGS)
+    demo_file.init_file(path, task, ENV_KWARGS, job.noise.as_dict() if job.noise.active else None)
     start = time.perf_counter()
     for i in todo:
         if successes >= job.per_task:
@@ -75,7 +77,7 @@ def run_job(job: DemoJob) -> dict:
         try:
             fixed = job.init_states == "fixed"
             state = states[i] if fixed else sampled_initial_state(env, i)
-            episode = record_episode(env, expert, task, state, i, reset=fixed)
+            episode = record_episode(env, expert, task, state, i, reset=fixed, noise=job.noise)
         except UnsupportedTask as e:  # a plan step (e.g. a drawer) the expert cannot script yet
             result["unsupported"] = str(e)
             break

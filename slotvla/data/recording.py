@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from slotvla.data.action_noise import ActionNoise, NoisyExecution
 from slotvla.libero.protocol import DUMMY_ACTION, MAX_POLICY_STEPS, SETTLE_STEPS
 
 
@@ -21,6 +22,8 @@ class RecordedEpisode:
     rewards: np.ndarray | None = None  # (T,)
     dones: np.ndarray | None = None  # (T,)
     fixtures: dict[str, list[float]] | None = None  # env.fixture_poses: no state holds where they stood
+    # (T, 7) what ran where `actions` (the expert's clean labels) had noise added; None without noise
+    executed_actions: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -28,13 +31,22 @@ class RecordedEpisode:
 
 
 def record_episode(
-    env, expert, task, init_state: np.ndarray, init_index: int, max_steps: int | None = None, reset: bool = True
+    env,
+    expert,
+    task,
+    init_state: np.ndarray,
+    init_index: int,
+    max_steps: int | None = None,
+    reset: bool = True,
+    noise: ActionNoise | None = None,
 ) -> RecordedEpisode:
     """Load `init_state`, let objects settle, then step `expert` until success or the suite's step limit.
 
     The settle steps are not recorded: the demo starts where a policy would start (DESIGN.md protocol).
     `reset`: call `env.reset()` first, as LIBERO does before loading a fixed state; False for a state just
     drawn by `sampled_initial_state`, whose reset left the fixtures where that state has them.
+    `noise`: run the expert's actions with this noise added (`slotvla.data.action_noise`), drawn from a
+    generator seeded by `init_index`, and record the clean ones.
     """
     from slotvla.libero.env import fixture_poses
 
@@ -46,7 +58,8 @@ def record_episode(
     for _ in range(SETTLE_STEPS):
         obs, _, _, _ = env.step(list(DUMMY_ACTION))
     expert.reset(obs)
-    states, actions, rewards, dones = [], [], [], []
+    noisy = NoisyExecution(noise, np.random.default_rng(init_index)) if noise is not None and noise.active else None
+    states, actions, executed, rewards, dones = [], [], [], [], []
     low_dim: dict[str, list[np.ndarray]] = {k: [] for k in _OBS_KEYS}
     done = False
     for _ in range(max_steps):
@@ -54,8 +67,10 @@ def record_episode(
         for key, fn in _OBS_KEYS.items():
             low_dim[key].append(fn(obs))
         action = np.asarray(expert.act(obs), dtype=np.float64)
-        obs, reward, done, _ = env.step(action.tolist())
+        run = action if noisy is None else noisy(action)
+        obs, reward, done, _ = env.step(run.tolist())
         actions.append(action)
+        executed.append(run)
         rewards.append(float(reward))
         dones.append(bool(done))
         if done:
@@ -69,6 +84,7 @@ def record_episode(
         rewards=np.asarray(rewards),
         dones=np.asarray(dones, dtype=np.uint8),
         fixtures=fixtures,
+        executed_actions=None if noisy is None else np.stack(executed),
     )
 
 
