@@ -24,7 +24,9 @@ to tell a carryover that drifts over hundreds of steps from one that holds.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import sys
 from collections import Counter
 from dataclasses import replace
 
@@ -173,10 +175,13 @@ def main() -> None:
     else:
         cameras, size, actor = (), 128, expert_actor()
     rows = []
-    for task in parse_task_list(args.suite, args.tasks):
-        env = make_env(task, cameras=cameras, image_size=size)
-        try:
+    with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints; stdout is for the JSON lines
+        tasks = parse_task_list(args.suite, args.tasks)
+    for task in tasks:
+        with contextlib.redirect_stdout(sys.stderr):
+            env = make_env(task, cameras=cameras, image_size=size)
             inits = initial_states(task)
+        try:
             for trial in trials:
                 row = trace_episode(env, actor, task, inits[trial], trial)
                 rows.append(row)
