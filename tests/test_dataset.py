@@ -111,3 +111,25 @@ def test_bad_arguments_name_the_field(root, tmp_path):
         LiberoPlusWindows(root, split="test")
     with pytest.raises(FileNotFoundError):
         LiberoPlusWindows(tmp_path / "nothing")
+
+
+def test_several_roots_add_their_episodes_and_keep_the_first_roots_split(root, tmp_path_factory):
+    noisy = tmp_path_factory.mktemp("libero_plus_noise")
+    _write_file(noisy / "suite_a" / "task_one.hdf5", ["bowl_1", "plate_1", "robot"], [True, False, True],
+                {f"demo_{i}": _episode(10, 3, 20 + i) for i in range(3)})
+    alone = LiberoPlusWindows(root, window=4, split="train", val_fraction=0.4)
+    both = LiberoPlusWindows(f"{root},{noisy}", window=4, split="all")
+    assert len(both) == len(LiberoPlusWindows(root, window=4, split="all")) + 3 * (10 - 4 + 1)
+    keys = {both[i]["episode_key"] for i in range(len(both))}
+    # demo_0 of each root is its own episode (stage 1 groups windows by this key)
+    assert {"suite_a/task_one/demo_0", f"{noisy.name}:suite_a/task_one/demo_0"} <= keys
+    listed = LiberoPlusWindows([root, noisy], window=4, split="train", val_fraction=0.4)
+    first = {(e.path, e.key) for e in listed.episodes if e.path.startswith(str(root))}
+    assert first == {(e.path, e.key) for e in alone.episodes}  # adding a root moves none of the first's
+
+
+def test_two_roots_with_one_folder_name_are_refused(root, tmp_path_factory):
+    other = tmp_path_factory.mktemp("x") / root.name
+    other.mkdir()
+    with pytest.raises(ValueError, match="distinct names"):
+        LiberoPlusWindows([root, other])

@@ -20,6 +20,7 @@ from torch.utils.data import Dataset
 
 @dataclass(frozen=True)
 class _Episode:
+    name: str  # "SUITE/TASK/demo_N", prefixed by its root's folder name beyond the first root
     path: str
     key: str  # "demo_N" inside the file
     frames: int
@@ -35,8 +36,9 @@ def _is_val(episode_key: str, val_fraction: float) -> bool:
 class LiberoPlusWindows(Dataset):
     """Windows of `window` consecutive kept frames; see docs/dev/CONTRACTS.md for the item layout.
 
-    root: folder of SUITE/TASK.hdf5 files written by `slotvla annotate`. suites: only these (default
-    all found). split: "train", "val" or "all" (episodes hashed into val with `val_fraction`).
+    root: folder of SUITE/TASK.hdf5 files written by `slotvla annotate`, or several (a list, or one string
+    joined by commas: clean demos and noisy ones, `docs/data.md#noise-injection`). suites: only these
+    (default all found). split: "train", "val" or "all" (episodes hashed into val with `val_fraction`).
     stride: distance between window starts. max_objects: pad G to this (default: the most objects in
     any file found).
     """
@@ -57,15 +59,22 @@ class LiberoPlusWindows(Dataset):
             raise ValueError(f"split={split!r}: expected 'train', 'val' or 'all'")
         if window < 1 or stride < 1:
             raise ValueError(f"window={window}, stride={stride}: both must be >= 1")
-        self.root, self.window = Path(root), window
-        files = sorted(self.root.glob("*/*.hdf5"))
+        listed = root.split(",") if isinstance(root, str) else [root] if isinstance(root, Path) else list(root)
+        roots = [Path(r) for r in listed]
+        if len({r.name for r in roots}) != len(roots):
+            raise ValueError(f"data roots {', '.join(map(str, roots))}: expected folders with distinct names")
+        self.roots, self.window = roots, window
+        # The first root's episodes keep their plain names (so its train/val split never moves); a later
+        # root's are prefixed by its folder name, so that demo_0 of two roots are two episodes.
+        files = [(f, "" if i == 0 else f"{r.name}:") for i, r in enumerate(roots) for f in sorted(r.glob("*/*.hdf5"))]
         if suites is not None:
-            files = [f for f in files if f.parent.name in suites]
+            files = [(f, prefix) for f, prefix in files if f.parent.name in suites]
         if not files:
-            raise FileNotFoundError(f"no LIBERO+ files (SUITE/TASK.hdf5) under {self.root}")
+            where = ", ".join(map(str, roots))
+            raise FileNotFoundError(f"no LIBERO+ files (SUITE/TASK.hdf5) under {where}")
         self.episodes: list[_Episode] = []
         most = 0
-        for f in files:
+        for f, prefix in files:
             # No lock: `slotvla annotate` may be appending other episodes; only complete ones are read.
             with h5py.File(f, "r", locking=False) as h:
                 objects = json.loads(h.attrs["objects"])
@@ -74,11 +83,11 @@ class LiberoPlusWindows(Dataset):
                 for key, g in h.get("data", {}).items():
                     if not g.attrs.get("complete", False):
                         continue
-                    name = f"{f.parent.name}/{f.stem}/{key}"
+                    name = f"{prefix}{f.parent.name}/{f.stem}/{key}"
                     if split != "all" and _is_val(name, val_fraction) != (split == "val"):
                         continue
                     frames = int(g["actions"].shape[0])
-                    self.episodes.append(_Episode(str(f), key, frames, str(h.attrs["instruction"]), relevant))
+                    self.episodes.append(_Episode(name, str(f), key, frames, str(h.attrs["instruction"]), relevant))
                 self.image_size = int(h.attrs["image_size"])
         self.max_objects = most if max_objects is None else max_objects
         if most > self.max_objects:
@@ -130,7 +139,7 @@ class LiberoPlusWindows(Dataset):
             "actions": torch.from_numpy(np.asarray(g["actions"][t], dtype=np.float32)),  # (T, 7)
             "proprio": torch.from_numpy(np.asarray(g["proprio"][t], dtype=np.float32)),  # (T, 8)
             "instruction": ep.instruction,
-            "episode_key": f"{Path(ep.path).parent.name}/{Path(ep.path).stem}/{ep.key}",
+            "episode_key": ep.name,
         }
 
     def frames(self, key: str, width: int) -> np.ndarray:

@@ -18,7 +18,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from slotvla.commands.init import add_model_flags
 
     p.add_argument("--stage", type=int, choices=(1, 2), required=True)
-    p.add_argument("--data", required=True, help="LIBERO+ dataset directory (slotvla annotate --out)")
+    p.add_argument(
+        "--data",
+        required=True,
+        help="LIBERO+ dataset directory (slotvla annotate --out), or several joined by commas (clean and noisy demos)",
+    )
     p.add_argument("--out", required=True, help="checkpoint directory to write (and resume in)")
     p.add_argument("--init", default=None, help="checkpoint to start from (stage 2: the stage-1 checkpoint)")
     add_model_flags(p)  # used when there is no --init; ablation flags also override an --init config
