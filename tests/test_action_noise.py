@@ -100,3 +100,32 @@ def test_a_file_never_mixes_noisy_and_clean_demos(tmp_path):
         demo_file.init_file(path, _Task, {}, ActionNoise(sigma=0.4).as_dict())
     demo_file.init_file(path, _Task, {})  # the same (no) noise resumes
     assert len(demo_file.tries(path)) == 1
+
+
+@pytest.mark.sim
+def test_a_noisy_recording_records_clean_labels_and_the_states_the_noise_reached():
+    from slotvla.data.recording import record_episode
+    from slotvla.libero.env import make_env, parse_task_list, sampled_initial_state
+    from slotvla.libero.expert import ScriptedExpert
+    from slotvla.libero.process_setup import prepare_libero_process
+
+    prepare_libero_process()
+    task = parse_task_list("libero_object", "4")[0]
+    env = make_env(task, cameras=(), hard_reset=False)
+    noise = ActionNoise(sigma=0.4, gripper_rate=0.05)
+    try:
+        init = sampled_initial_state(env, 1000)
+        ep = record_episode(env, ScriptedExpert.for_task(task, env), task, init, 1000, max_steps=60, reset=False,
+                            noise=noise)
+        # what ran, replayed from the same start, goes through the recorded states
+        env.env.sim.set_state_from_flattened(ep.states[0])
+        env.env.sim.forward()
+        for t in range(1, 20):
+            env.step(ep.executed_actions[t - 1].tolist())
+        reached = np.asarray(env.env.sim.get_state().flatten())
+    finally:
+        env.close()
+    assert ep.executed_actions.shape == ep.actions.shape == (ep.steps, 7)
+    assert np.abs(ep.executed_actions[:, :6] - ep.actions[:, :6]).max() > 0.05  # the motion ran noisy
+    assert np.all(np.abs(ep.actions[:, :6]) <= 1.0)
+    assert np.allclose(reached, ep.states[19], atol=1e-3)
