@@ -28,7 +28,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 WHAT=${1:-all}
-DATA=${DATA:-data/main_table}          # as pipelines/main_table.sh: demos/ and libero_plus/
 RUNS=${RUNS:-checkpoints/main_table}   # as pipelines/main_table.sh: its libero_goal/ holds s1, orc, oc
 SUITE=libero_goal                      # the paper's ablations are on L-Goal only
 MAIN=$RUNS/$SUITE
@@ -118,7 +117,8 @@ train() {
   read -r s1_steps s1_batch s1_window s1_lr s1_rank s1_mobj s1_mrel <<< "$s1"
   read -r s2_steps s2_batch s2_window s2_lr _ _ _ <<< "$s2"
   read -r slots queries <<< "$main_shape"
-  local data=(--data "$DATA/libero_plus" --suites "$SUITE")
+  local roots; roots=$(trained_data "$MAIN/s1" 1)  # the main table's data, noisy demos included
+  local data=(--data "$roots" --suites "$SUITE")
   finished "$ABL/s1-nocarry" 1 || slotvla train --stage 1 "${data[@]}" --batch-size "$s1_batch" --window "$s1_window" \
     --variant orc --slots "$slots" --relation-queries "$queries" --kept-slots 4 --no-carryover \
     --steps "$s1_steps" --lr "$s1_lr" --relevance-rank "$s1_rank" --match-objectness "$s1_mobj" \

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The paper's main table at CPU scale (docs/main_table.md): for libero_object and libero_goal, 50
-# sampled-state expert demos per task, their LIBERO+ annotations, one stage 1 shared by ORC and OC,
+# sampled-state expert demos per task and NOISY_PER_TASK more recorded with noise in what runs (DART,
+# docs/data.md#noise-injection), their LIBERO+ annotations, one stage 1 shared by ORC and OC,
 # ORC / OC / dense with one stage-2 budget, each served and evaluated with 20 trials per task.
 #
 #   bash pipelines/main_table.sh [data|train|eval|table|all]     (default: all)
@@ -13,12 +14,17 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 WHAT=${1:-all}
-DATA=${DATA:-data/main_table}          # demos/ and libero_plus/ (large: not in git)
+DATA=${DATA:-data/main_table}          # demos/, libero_plus/ and their noisy twins *_noise/ (large: not in git)
 RUNS=${RUNS:-checkpoints/main_table}   # checkpoints and evaluation folders: in git but for each run's
                                        # train_state_stage*/ (.gitignore), so a finished run or a part-done
                                        # evaluation, once committed, resumes on any clone
 SUITES=${SUITES:-"libero_object libero_goal"}
 PER_TASK=${PER_TASK:-50}
+# noisy demos per task beside the clean ones: 2,000 steps on them doubled the L-Object ORC's successes in
+# an A/B (docs/main_table.md#noisy-demos-against-more-clean-training); 0 trains on the clean demos alone
+NOISY_PER_TASK=${NOISY_PER_TASK:-25}
+ACTION_NOISE=${ACTION_NOISE:-0.4}
+GRIPPER_NOISE=${GRIPPER_NOISE:-0.01}
 S1_STEPS=${S1_STEPS:-6000}             # stage 1 (shared by ORC and OC)
 S2_STEPS=${S2_STEPS:-8000}             # stage 2 of ORC and OC, and dense's only stage: one budget in frames
 # stage 1's objective beyond the paper's (docs/training.md): kept cover 0.25 -> 0.52 in its A/B
@@ -34,7 +40,7 @@ export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl} L
 slots_of() { case $1 in libero_goal) echo 16 ;; *) echo 24 ;; esac; }
 max_tries_of() { case $1 in libero_goal) echo 90 ;; *) echo 75 ;; esac; }  # libero_goal task 2: 70% expert
 
-source pipelines/lib/checkpoints.sh  # finished
+source pipelines/lib/checkpoints.sh  # finished, finished_on
 
 data() {
   # The data stays in DATA; what it cost and its statistics go to RUNS, to be committed with the models.
@@ -45,22 +51,37 @@ data() {
     slotvla annotate --demos "$DATA/demos" --suite "$suite" --out "$DATA/libero_plus" --per-task "$PER_TASK" \
       --workers "$WORKERS" --json "$RUNS/$suite/annotate.json"
   done
+  if (( NOISY_PER_TASK > 0 )); then
+    for suite in $SUITES; do
+      # the expert succeeds about half as often under this noise (48% on libero_object): three tries a demo
+      slotvla demos --suite "$suite" --per-task "$NOISY_PER_TASK" --max-tries "$(( 3 * NOISY_PER_TASK ))" \
+        --init-states sampled --action-noise "$ACTION_NOISE" --gripper-noise "$GRIPPER_NOISE" \
+        --workers "$WORKERS" --out "$DATA/demos_noise" --json "$RUNS/$suite/demos_noise.json"
+      slotvla annotate --demos "$DATA/demos_noise" --suite "$suite" --out "$DATA/libero_plus_noise" \
+        --per-task "$NOISY_PER_TASK" --workers "$WORKERS" --json "$RUNS/$suite/annotate_noise.json"
+    done
+  fi
   slotvla stats "$DATA/libero_plus" --json > "$RUNS/libero_plus_stats.json"
+}
+
+# what every training reads: the clean demos, and the noisy ones beside them
+training_data() {
+  if (( NOISY_PER_TASK > 0 )); then echo "$DATA/libero_plus,$DATA/libero_plus_noise"; else echo "$DATA/libero_plus"; fi
 }
 
 train() {
   for suite in $SUITES; do
     local n; n=$(slots_of "$suite")
-    local common=(--data "$DATA/libero_plus" --suites "$suite" --batch-size "$BATCH" --window "$WINDOW")
-    finished "$RUNS/$suite/s1" 1 || slotvla train --stage 1 "${common[@]}" --variant orc \
+    local common=(--data "$(training_data)" --suites "$suite" --batch-size "$BATCH" --window "$WINDOW")
+    finished_on "$RUNS/$suite/s1" 1 "$(training_data)" || slotvla train --stage 1 "${common[@]}" --variant orc \
       --slots "$n" --relation-queries "$n" --kept-slots 4 --steps "$S1_STEPS" --lr 3e-4 \
       --match-objectness "$S1_MATCH_OBJECTNESS" --match-relevance "$S1_MATCH_RELEVANCE" --relevance-rank "$S1_RANK" \
       --out "$RUNS/$suite/s1"
-    finished "$RUNS/$suite/orc" 2 || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
+    finished_on "$RUNS/$suite/orc" 2 "$(training_data)" || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
       --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/orc"
-    finished "$RUNS/$suite/oc" 2 || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
+    finished_on "$RUNS/$suite/oc" 2 "$(training_data)" || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
       --as-variant oc --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/oc"
-    finished "$RUNS/$suite/dense" 2 || slotvla train --stage 2 "${common[@]}" --variant dense \
+    finished_on "$RUNS/$suite/dense" 2 "$(training_data)" || slotvla train --stage 2 "${common[@]}" --variant dense \
       --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/dense"
   done
 }

@@ -128,3 +128,21 @@ def test_the_ablation_pipeline_needs_the_main_tables_l_goal_models_first(tmp_pat
     assert done.returncode != 0
     assert "no finished stage-1 run; train the main table's L-Goal models first" in done.stderr
     assert shlex.quote(str(tmp_path / "libero_goal" / "s1")) in done.stderr or str(tmp_path) in done.stderr
+
+
+def test_a_checkpoint_trained_on_other_data_stops_the_pipeline_instead_of_being_skipped(tmp_path):
+    ckpt = tmp_path / "orc"
+    ckpt.mkdir()
+    (ckpt / "training.json").write_text(json.dumps({"runs": [{"stage": 2, "finished": True, "data": "clean"}]}))
+
+    def finished_on(data: str) -> subprocess.CompletedProcess:
+        script = f'set -euo pipefail; source pipelines/lib/checkpoints.sh; finished_on {ckpt} 2 "{data}" || echo train'
+        return subprocess.run(["bash", "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=60)
+
+    same = finished_on("clean")
+    assert same.returncode == 0 and "train" not in same.stdout  # finished on this data: skipped
+    other = finished_on("clean,noisy")
+    assert other.returncode == 3 and "train" not in other.stdout
+    assert "--data clean," in other.stderr and "move the checkpoint away" in other.stderr
+    (ckpt / "training.json").write_text(json.dumps({"runs": [{"stage": 2, "finished": False, "data": "clean"}]}))
+    assert finished_on("clean,noisy").stdout.strip() == "train"  # unfinished: trained (resumed)
