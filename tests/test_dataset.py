@@ -133,3 +133,13 @@ def test_two_roots_with_one_folder_name_are_refused(root, tmp_path_factory):
     other.mkdir()
     with pytest.raises(ValueError, match="distinct names"):
         LiberoPlusWindows([root, other])
+
+
+def test_a_root_with_no_files_is_refused_even_beside_one_with_files(root, tmp_path_factory):
+    empty = tmp_path_factory.mktemp("libero_plus_noise")
+    with pytest.raises(FileNotFoundError, match="libero_plus_noise"):
+        LiberoPlusWindows([root, empty])
+    noisy = tmp_path_factory.mktemp("noisy_b")
+    _write_file(noisy / "suite_b" / "task_two.hdf5", ["a_1", "robot"], [True, True], {"demo_0": _episode(5, 2, 1)})
+    with pytest.raises(FileNotFoundError, match="for suites suite_a"):
+        LiberoPlusWindows([root, noisy], suites=["suite_a"])

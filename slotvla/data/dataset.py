@@ -59,19 +59,21 @@ class LiberoPlusWindows(Dataset):
             raise ValueError(f"split={split!r}: expected 'train', 'val' or 'all'")
         if window < 1 or stride < 1:
             raise ValueError(f"window={window}, stride={stride}: both must be >= 1")
-        listed = root.split(",") if isinstance(root, str) else [root] if isinstance(root, Path) else list(root)
-        roots = [Path(r) for r in listed]
+        # one root, several joined by commas, or a list of them
+        listed = root.split(",") if isinstance(root, str) else [root] if isinstance(root, os.PathLike) else list(root)
+        roots = [Path(os.fspath(r)) for r in listed]
         if len({r.name for r in roots}) != len(roots):
             raise ValueError(f"data roots {', '.join(map(str, roots))}: expected folders with distinct names")
         self.roots, self.window = roots, window
         # The first root's episodes keep their plain names (so its train/val split never moves); a later
         # root's are prefixed by its folder name, so that demo_0 of two roots are two episodes.
-        files = [(f, "" if i == 0 else f"{r.name}:") for i, r in enumerate(roots) for f in sorted(r.glob("*/*.hdf5"))]
-        if suites is not None:
-            files = [(f, prefix) for f, prefix in files if f.parent.name in suites]
-        if not files:
-            where = ", ".join(map(str, roots))
-            raise FileNotFoundError(f"no LIBERO+ files (SUITE/TASK.hdf5) under {where}")
+        files = []
+        for i, r in enumerate(roots):
+            found = [f for f in sorted(r.glob("*/*.hdf5")) if suites is None or f.parent.name in suites]
+            if not found:  # a missing noisy root must not quietly leave a clean-only training
+                only = f" for suites {', '.join(suites)}" if suites is not None else ""
+                raise FileNotFoundError(f"no LIBERO+ files (SUITE/TASK.hdf5){only} under {r}")
+            files += [(f, "" if i == 0 else f"{r.name}:") for f in found]
         self.episodes: list[_Episode] = []
         most = 0
         for f, prefix in files:
