@@ -119,7 +119,7 @@ train() {
   read -r slots queries <<< "$main_shape"
   local roots; roots=$(trained_data "$MAIN/s1" 1)  # the main table's data, noisy demos included
   local data=(--data "$roots" --suites "$SUITE")
-  finished "$ABL/s1-nocarry" 1 || slotvla train --stage 1 "${data[@]}" --batch-size "$s1_batch" --window "$s1_window" \
+  finished_on "$ABL/s1-nocarry" 1 "$roots" || slotvla train --stage 1 "${data[@]}" --batch-size "$s1_batch" --window "$s1_window" \
     --variant orc --slots "$slots" --relation-queries "$queries" --kept-slots 4 --no-carryover \
     --steps "$s1_steps" --lr "$s1_lr" --relevance-rank "$s1_rank" --match-objectness "$s1_mobj" \
     --match-relevance "$s1_mrel" --out "$ABL/s1-nocarry"
@@ -128,10 +128,10 @@ train() {
     [ "$ablation" = nocarry ] && init=$ABL/s1-nocarry
     local common=("${data[@]}" --batch-size "$s2_batch" --window "$s2_window" --init "$init" --steps "$s2_steps" --lr "$s2_lr")
     # shellcheck disable=SC2046  # flags_of prints zero to two words
-    finished "$ABL/orc-$ablation" 2 || slotvla train --stage 2 "${common[@]}" $(flags_of "$ablation") \
+    finished_on "$ABL/orc-$ablation" 2 "$roots" || slotvla train --stage 2 "${common[@]}" $(flags_of "$ablation") \
       --out "$ABL/orc-$ablation"
     # shellcheck disable=SC2046
-    finished "$ABL/oc-$ablation" 2 || slotvla train --stage 2 "${common[@]}" --as-variant oc $(flags_of "$ablation") \
+    finished_on "$ABL/oc-$ablation" 2 "$roots" || slotvla train --stage 2 "${common[@]}" --as-variant oc $(flags_of "$ablation") \
       --out "$ABL/oc-$ablation"
     card_note "$ABL/orc-$ablation" "$(stage1_note "$ablation")"
     card_note "$ABL/oc-$ablation" "$(stage1_note "$ablation")"
@@ -185,6 +185,6 @@ case $WHAT in
   eval) evaluate ;;
   table) table ;;
   cost) cost ;;
-  all) train && evaluate && table ;;
+  all) train; evaluate; table ;;  # not &&: that would turn set -e off inside the steps
   *) echo "usage: $0 [train|eval|table|cost|all], got '$WHAT'" >&2; exit 2 ;;
 esac

@@ -53,9 +53,11 @@ data() {
   done
   if (( NOISY_PER_TASK > 0 )); then
     for suite in $SUITES; do
-      # the expert succeeds about half as often under this noise (48% on libero_object): three tries a demo
+      # scenes of their own (2000 on; the clean demos have 1000 on), so that no scene is in train under one
+      # root and in val under the other; the expert succeeds about half as often under this noise (48% on
+      # libero_object): three tries a demo
       slotvla demos --suite "$suite" --per-task "$NOISY_PER_TASK" --max-tries "$(( 3 * NOISY_PER_TASK ))" \
-        --init-states sampled --action-noise "$ACTION_NOISE" --gripper-noise "$GRIPPER_NOISE" \
+        --init-states sampled --first-state 2000 --action-noise "$ACTION_NOISE" --gripper-noise "$GRIPPER_NOISE" \
         --workers "$WORKERS" --out "$DATA/demos_noise" --json "$RUNS/$suite/demos_noise.json"
       slotvla annotate --demos "$DATA/demos_noise" --suite "$suite" --out "$DATA/libero_plus_noise" \
         --per-task "$NOISY_PER_TASK" --workers "$WORKERS" --json "$RUNS/$suite/annotate_noise.json"
@@ -106,6 +108,6 @@ case $WHAT in
   train) train ;;
   eval) evaluate ;;
   table) table ;;
-  all) data && train && evaluate && table ;;
+  all) data; train; evaluate; table ;;  # not &&: that would turn set -e off inside the steps
   *) echo "usage: $0 [data|train|eval|table|all], got '$WHAT'" >&2; exit 2 ;;
 esac

@@ -149,3 +149,15 @@ def test_a_demo_replays_step_for_step_with_its_fixtures_put_back():
         env.close()
     assert np.allclose(replayed[True], demo.states[39], atol=1e-6)
     assert not np.allclose(replayed[False], demo.states[39], atol=1e-6)
+
+
+def test_a_first_state_below_the_sampled_range_is_refused_before_any_work(tmp_path):
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "slotvla.cli", "demos", "--suite", "libero_object", "--init-states", "sampled",
+           "--first-state", "500", "--out", str(tmp_path / "demos")]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "--first-state 500: sampled initial states start at 1000" in out.stderr
+    assert not (tmp_path / "demos").exists()

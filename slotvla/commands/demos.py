@@ -25,6 +25,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "LIBERO's samplers, disjoint from every evaluation trial",
     )
     p.add_argument(
+        "--first-state",
+        type=int,
+        default=None,
+        help="first initial state to try (default 0 fixed, 1000 sampled); noisy demos take their own, e.g. 2000, "
+        "so that no scene has both a clean and a noisy demo",
+    )
+    p.add_argument(
         "--action-noise",
         type=float,
         default=0.0,
@@ -52,12 +59,17 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from slotvla.cpu_time import children_cpu_s, cpu_hours
-    from slotvla.data.action_noise import ActionNoise
     from slotvla.data import demo_file
+    from slotvla.data.action_noise import ActionNoise
     from slotvla.data.demos import DemoJob, run_job, success_table, write_table
     from slotvla.data.pool_events import init_worker
-    from slotvla.libero.env import parse_task_list
+    from slotvla.libero.env import SAMPLED_INIT_BASE, parse_task_list
 
+    low = SAMPLED_INIT_BASE if args.init_states == "sampled" else 0
+    if args.first_state is not None and args.first_state < low:
+        print(f"slotvla demos: --first-state {args.first_state}: {args.init_states} initial states start at {low}",
+              file=sys.stderr)
+        return 2
     try:
         noise = ActionNoise(sigma=args.action_noise, gripper_rate=args.gripper_noise)
     except ValueError as e:
@@ -65,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     with contextlib.redirect_stdout(sys.stderr):  # LIBERO prints; stdout is for --json
         jobs = [
-            DemoJob(args.out, suite, t.task_id, args.per_task, args.max_tries, args.init_states, noise)
+            DemoJob(args.out, suite, t.task_id, args.per_task, args.max_tries, args.init_states, noise,
+                    args.first_state)
             for suite in args.suite
             for t in parse_task_list(suite, args.tasks)
         ]

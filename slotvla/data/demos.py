@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from slotvla.data import demo_file
@@ -33,7 +33,9 @@ class DemoJob:
     per_task: int
     max_tries: int  # initial states tried at most (the suites have 50 fixed ones)
     init_states: str = "fixed"  # "fixed": the suite's states 0..; "sampled": fresh placements 1000..
-    noise: ActionNoise = ActionNoise()  # injected into the executed actions; the clean ones are recorded
+    # injected into the executed actions; the clean ones are recorded
+    noise: ActionNoise = field(default_factory=ActionNoise)
+    first_state: int | None = None  # the first initial state tried (default: 0 fixed, 1000 sampled)
 
 
 def run_job(job: DemoJob) -> dict:
@@ -47,9 +49,13 @@ def run_job(job: DemoJob) -> dict:
     done = demo_file.tries(path)
     if job.init_states == "fixed":
         states = initial_states(task)
-        candidates = range(min(job.max_tries, len(states)))
+        first = job.first_state or 0
+        candidates = range(first, min(first + job.max_tries, len(states)))
     elif job.init_states == "sampled":
-        candidates = range(SAMPLED_INIT_BASE, SAMPLED_INIT_BASE + job.max_tries)
+        first = SAMPLED_INIT_BASE if job.first_state is None else job.first_state
+        if first < SAMPLED_INIT_BASE:
+            raise ValueError(f"first_state is {first}: sampled initial states start at {SAMPLED_INIT_BASE}")
+        candidates = range(first, first + job.max_tries)
     else:
         raise ValueError(f"init_states is {job.init_states!r}, expected 'fixed' or 'sampled'")
     todo = [i for i in candidates if i not in done]
