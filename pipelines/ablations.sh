@@ -37,27 +37,7 @@ WORKERS=${WORKERS:-2}
 ABLATIONS="nofilter kept8 nocarry"
 export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl} LP_NUM_THREADS=1 HF_HUB_OFFLINE=1
 
-source pipelines/lib/checkpoints.sh  # finished
-
-# "steps batch window lr rank match_objectness match_relevance" of stage $2's last finished run in
-# checkpoint $1: the main table's budget, and its stage 1's objective flags (0 where training.json
-# predates them).
-budget() {
-  python3 - "$1" "$2" <<'PY'
-import json, sys
-from pathlib import Path
-path = Path(sys.argv[1]) / "training.json"
-runs = json.loads(path.read_text())["runs"] if path.is_file() else []
-done = [r for r in runs if r.get("stage") == int(sys.argv[2]) and r.get("finished")]
-if not done:
-    sys.exit(f"{path}: no finished stage-{sys.argv[2]} run; train the main table's L-Goal models first "
-             "(SUITES=libero_goal bash pipelines/main_table.sh train)")
-r = done[-1]
-o = r.get("objective") or {}
-print(r["steps"], r["batch_size"], r["window"], r["lr"],
-      *(o.get(k, 0.0) for k in ("relevance_rank", "match_objectness", "match_relevance")))
-PY
-}
+source pipelines/lib/checkpoints.sh  # finished_on, trained_data, budget
 
 # "slots relation_queries" of the main stage 1's config.json (16 and 16 on L-Goal).
 shape() {

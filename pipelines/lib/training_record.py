@@ -1,0 +1,59 @@
+"""What a checkpoint folder's training.json says, for the pipelines' bash (run, not imported).
+
+    python3 pipelines/lib/training_record.py finished CKPT STAGE           exit 0: its last stage run finished
+    python3 pipelines/lib/training_record.py finished-on CKPT STAGE DATA   as finished; exit 3: finished on other --data
+    python3 pipelines/lib/training_record.py data CKPT STAGE               print the last finished run's --data
+    python3 pipelines/lib/training_record.py budget CKPT STAGE             print its steps batch window lr and
+                                                                           stage-1 objective flags (0 where absent)
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def stage_runs(ckpt: str, stage: int) -> list[dict]:
+    """Every recorded run of `stage` in checkpoint folder `ckpt`, oldest first ([] without training.json)."""
+    path = Path(ckpt) / "training.json"
+    runs = json.loads(path.read_text()) if path.is_file() else []
+    runs = runs if isinstance(runs, list) else runs.get("runs", [])
+    return [r for r in runs if r.get("stage") == stage]
+
+
+def last_finished(ckpt: str, stage: int, why: str) -> dict:
+    """The last finished run of `stage`; exits with a message naming `why` it was needed if there is none."""
+    done = [r for r in stage_runs(ckpt, stage) if r.get("finished")]
+    if not done:
+        sys.exit(f"{Path(ckpt) / 'training.json'}: no finished stage-{stage} run; {why}")
+    return done[-1]
+
+
+def main(argv: list[str]) -> int:
+    what, ckpt, stage = argv[0], argv[1], int(argv[2])
+    if what in ("finished", "finished-on"):
+        runs = stage_runs(ckpt, stage)
+        if not (runs and runs[-1].get("finished")):
+            return 1
+        if what == "finished-on" and runs[-1].get("data") != argv[3]:
+            print(f"{ckpt} was trained on --data {runs[-1].get('data')}, this pipeline trains on --data "
+                  f"{argv[3]}: move the checkpoint away (git mv) to train it again, or set NOISY_PER_TASK as it was",
+                  file=sys.stderr)
+            return 3
+        return 0
+    if what == "data":
+        print(last_finished(ckpt, stage, "no training data to take from it")["data"])
+        return 0
+    if what == "budget":
+        r = last_finished(ckpt, stage, "train the main table's L-Goal models first "
+                                       "(SUITES=libero_goal bash pipelines/main_table.sh train)")
+        o = r.get("objective") or {}
+        print(r["steps"], r["batch_size"], r["window"], r["lr"],
+              *(o.get(k, 0.0) for k in ("relevance_rank", "match_objectness", "match_relevance")))
+        return 0
+    sys.exit(f"training_record.py: unknown query {what!r}; expected finished, finished-on, data or budget")
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
