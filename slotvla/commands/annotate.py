@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from slotvla.cpu_time import children_cpu_s, cpu_hours
     from slotvla.data.annotate import AnnotateJob, plus_path, recorded_cpu_s, run_job
     from slotvla.data.pool_events import init_worker
+    from slotvla.run_record import write_run_summary
 
     root = Path(args.demos)
     files = [root] if root.is_file() else sorted(root.glob("*/*_demo.hdf5"))
@@ -82,11 +82,7 @@ def run(args: argparse.Namespace) -> int:
         "tasks": results,
     }
     if args.json:
-        text = json.dumps(summary)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
+        write_run_summary(args.json, summary, did_work=new_frames > 0)
     else:
         print(f"{summary['demos']} demos, {new_frames} frames in {wall:.0f} s "
               f"({summary['frames_per_s']} frames/s, {args.workers} workers; "

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import sys
 import time
 from pathlib import Path
@@ -64,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from slotvla.data.demos import DemoJob, run_job, success_table, write_table
     from slotvla.data.pool_events import init_worker
     from slotvla.libero.env import SAMPLED_INIT_BASE, parse_task_list
+    from slotvla.run_record import write_run_summary
 
     low = SAMPLED_INIT_BASE if args.init_states == "sampled" else 0
     if args.first_state is not None and args.first_state < low:
@@ -134,11 +134,7 @@ def run(args: argparse.Namespace) -> int:
         "tasks": rows,
     }
     if args.json:
-        text = json.dumps(summary)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
+        write_run_summary(args.json, summary, did_work=tries > 0)
     else:
         for r in rows:
             rate = "-" if r["rate"] is None else f"{100 * r['rate']:.0f}%"
