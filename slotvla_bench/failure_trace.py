@@ -1,6 +1,6 @@
 """Where a checkpoint's pick-and-place episodes go wrong: the phases each closed-loop episode reached.
 
-    python -m slotvla_bench.failure_trace --checkpoint checkpoints/main_table/libero_object/orc \\
+    python -m slotvla_bench.failure_trace --checkpoint checkpoints/main_table/libero_object/clean_only/orc \\
         [--suite libero_object] [--tasks all] [--trials 0,1] [--slot-reset 0]
 
 A success rate says how often, not why. This runs each trial as `slotvla eval` does (trial i from the
