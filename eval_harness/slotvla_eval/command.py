@@ -36,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="override the suite's policy step limit (benchmarks only; not the protocol)")
     how = parser.add_argument_group("workers and output")
     how.add_argument("--workers", type=int, default=2, help="worker processes (or Ray actors)")
-    how.add_argument("--inflight", type=int, default=2, help="episodes each worker keeps in flight")
+    how.add_argument("--inflight", type=int, default=None,
+                     help="episodes each worker keeps in flight, each with its own env (default 4, fewer "
+                          "where this machine's free memory would not hold about 1 GB per env)")
     how.add_argument("--ray", default=None, metavar="ADDRESS",
                      help="run workers as Ray actors on the cluster at ADDRESS ('local': a private instance)")
     how.add_argument("--out", default=None, help="results folder (default results/eval/<suite>); "
@@ -50,14 +52,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_config(args: argparse.Namespace):
     """EvalConfig from parsed flags (the one place argv turns into config)."""
-    from slotvla_eval.config import EvalConfig, PolicyConfig, WorkerConfig
+    from slotvla_eval.config import EvalConfig, PolicyConfig, WorkerConfig, default_inflight
 
     kind = args.policy or "served"
     cameras = tuple(c.strip() for c in args.cameras.split(",") if c.strip()) if kind == "zero" else ()
     policy = PolicyConfig(kind=kind, target=args.target, token=args.token, deadline_s=args.deadline_s,
                           server_wait_s=args.server_wait_s, cameras=cameras, image_size=args.image_size,
                           label=args.label)
-    worker = WorkerConfig(policy=policy, inflight=args.inflight, video_dir="videos" if args.video else None,
+    inflight = default_inflight(args.workers) if args.inflight is None else args.inflight
+    worker = WorkerConfig(policy=policy, inflight=inflight, video_dir="videos" if args.video else None,
                           max_policy_steps=args.max_steps)
     return EvalConfig(suite=args.suite, tasks=args.tasks, trials=args.trials, workers=args.workers,
                       out=args.out or f"results/eval/{args.suite}", seed=args.seed, worker=worker,

@@ -4,8 +4,29 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 POLICY_KINDS = ("served", "scripted", "zero")
+
+# Episodes a worker keeps in flight by default. A worker sends a sweep's requests together, so its
+# episodes are one batch on the server: four rows cost the tiny ORC 10.7 ms of server CPU per policy
+# step against 16.0 for two, and `slotvla eval-bench` went from 0.81x to 0.87x of the zero action's
+# env steps/s (docs/evaluation.md#throughput).
+DEFAULT_INFLIGHT = 4
+ENV_MEMORY_GB = 1.0  # resident memory one LIBERO env with a camera adds to its worker (measured 0.9 GB)
+
+
+def default_inflight(workers: int, meminfo: Path = Path("/proc/meminfo")) -> int:
+    """DEFAULT_INFLIGHT episodes per worker, fewer where this machine's available memory would not hold
+    `workers` x that many envs with a quarter of it to spare; at least one. Where the memory cannot be
+    read (not Linux), DEFAULT_INFLIGHT. Ray actors on other nodes are sized by this machine's figure."""
+    try:
+        fields = dict(line.split(":", 1) for line in meminfo.read_text().splitlines() if ":" in line)
+        available_gb = int(fields["MemAvailable"].split()[0]) / 2**20  # kB
+    except (OSError, KeyError, ValueError):
+        return DEFAULT_INFLIGHT
+    fits = int(0.75 * available_gb / (max(1, workers) * ENV_MEMORY_GB))
+    return max(1, min(DEFAULT_INFLIGHT, fits))
 
 
 @dataclass(frozen=True)
@@ -43,7 +64,7 @@ class WorkerConfig:
     """Everything a worker needs, identical for local processes and Ray actors."""
 
     policy: PolicyConfig = field(default_factory=PolicyConfig)
-    inflight: int = 2  # episodes a worker keeps going at once (each with its own env)
+    inflight: int = DEFAULT_INFLIGHT  # episodes a worker keeps going at once (each with its own env)
     video_dir: str | None = None  # one MP4 per episode goes here when set
     video_camera: str = "agentview"
     max_policy_steps: int | None = None  # overrides the suite's limit (benchmarks and tests only)

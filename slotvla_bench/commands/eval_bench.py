@@ -20,10 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", default="libero_object")
     parser.add_argument("--tasks", default="1", help="tasks (paper numbers) for the served benchmark")
     parser.add_argument("--camera-steps", type=int, default=100, help="env steps per camera measurement")
-    parser.add_argument("--trials", type=int, default=12, help="episodes per task in each served run")
+    parser.add_argument("--trials", type=int, default=None,
+                        help="episodes per task in each served run (default: 6 per episode in flight on a worker)")
     parser.add_argument("--max-steps", type=int, default=60, help="policy steps per benchmark episode")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--inflight", type=int, default=2)
+    parser.add_argument("--inflight", type=int, default=None,
+                        help="episodes each worker keeps in flight (default: `slotvla eval`'s)")
     parser.add_argument("--repeats", type=int, default=2,
                         help="alternate the compared runs this many times and keep the best of each")
     parser.add_argument("--json", nargs="?", const="-", default="-", metavar="FILE",
@@ -103,7 +105,11 @@ def _measure(args: argparse.Namespace, result: dict) -> None:
                                              tuple(info.cameras), int(info.image_size), args.camera_steps,
                                              args.repeats)
         if args.what in ("all", "served"):
+            from slotvla_eval.config import default_inflight
+
+            inflight = default_inflight(args.workers) if args.inflight is None else args.inflight
+            trials = 6 * inflight if args.trials is None else args.trials
             print(f"measuring env steps/s: served vs zero action, {args.workers} workers ...", file=sys.stderr)
-            result["served"] = throughput_bench(target, args.suite, args.tasks, args.trials, args.max_steps,
-                                                args.workers, args.inflight, args.repeats,
+            result["served"] = throughput_bench(target, args.suite, args.tasks, trials, args.max_steps,
+                                                args.workers, inflight, args.repeats,
                                                 server_pid=server.pid if server is not None else None)
