@@ -187,8 +187,11 @@ class DynamicBatcher:
 
     def _step(self, batch: list[_Item]):
         """Stack the batch and run one policy step -> (BatchStepResult, seconds)."""
-        images = np.stack([it.images for it in batch])  # (B, n_cameras, H, W, 3) uint8
-        proprio = np.stack([it.proprio for it in batch])  # (B, proprio_dim) float32
+        if len(batch) == 1:  # a view: a lone step need not copy its pixels once more
+            images, proprio = batch[0].images[None], batch[0].proprio[None]
+        else:
+            images = np.stack([it.images for it in batch])  # (B, n_cameras, H, W, 3) uint8
+            proprio = np.stack([it.proprio for it in batch])  # (B, proprio_dim) float32
         self.step_threads = self.thread_plan.apply(len(batch)) if self.thread_plan is not None else None
         t0 = time.perf_counter()
         result = self.policy.step([it.state for it in batch], images, proprio, explain=any(it.explain for it in batch))

@@ -72,14 +72,13 @@ def _decode_raw(img: pb.Image, size: int) -> np.ndarray:
     if (img.height, img.width) != (size, size):
         raise InvalidArgument(f"{name} is {img.height}x{img.width}, the model expects {size}x{size} RGB")
     pixels = size * size
-    if len(img.data) != pixels * 3:
-        if len(img.data) % pixels == 0:
-            channels = len(img.data) // pixels
+    data = img.data  # each read of a bytes field copies it out of the message: read it once
+    if len(data) != pixels * 3:
+        if len(data) % pixels == 0:
+            channels = len(data) // pixels
             raise InvalidArgument(f"{name} has {channels} channels, the model expects 3 (RAW_RGB8)")
-        raise InvalidArgument(
-            f"{name}.data has {len(img.data)} bytes, expected {pixels * 3} ({size}x{size}x3 RAW_RGB8)"
-        )
-    return np.frombuffer(img.data, dtype=np.uint8).reshape(size, size, 3)
+        raise InvalidArgument(f"{name}.data has {len(data)} bytes, expected {pixels * 3} ({size}x{size}x3 RAW_RGB8)")
+    return np.frombuffer(data, dtype=np.uint8).reshape(size, size, 3)
 
 
 def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -109,7 +108,7 @@ def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.n
                 f"observation.images[{cam!r}].encoding is {img.encoding}, expected one of "
                 f"{sorted(_ENCODING_NAMES.values())}"
             )
-    images = np.stack(frames)  # (n_cameras, H, W, 3) uint8
+    images = np.stack(frames)  # (n_cameras, H, W, 3) uint8, writable: the one copy of the pixels kept
 
     if len(obs.proprio) != spec.proprio_dim:
         raise InvalidArgument(
