@@ -43,24 +43,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-CPU_MAX = Path("/sys/fs/cgroup/cpu.max")  # cgroup v2: "<quota> <period>" or "max <period>"
-
-
-def _affinity() -> set[int]:
-    """The CPUs this process may run on (all of them where the OS has no affinity masks)."""
-    return set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else set(range(os.cpu_count() or 1))
-
-
-def usable_cores(cpu_max: Path = CPU_MAX) -> int:
-    """Cores this process may run on: its affinity mask, capped by its cgroup's CPU quota if any."""
-    cores = len(_affinity())
-    try:
-        quota, period = cpu_max.read_text().split()[:2]
-        if quota != "max":
-            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
-    except (OSError, ValueError):  # no cgroup v2 file (not Linux, or cgroup v1): the mask alone
-        pass
-    return max(1, cores)
+from slotvla.cores import affinity as _affinity
+from slotvla.cores import usable_cores
 
 
 def prefer_passive_openmp() -> None:

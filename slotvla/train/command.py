@@ -47,6 +47,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--no-amp", action="store_true", help="train in float32 on GPU too")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1 on CPU)")
+    p.add_argument(
+        "--procs",
+        default="auto",
+        help="on a CPU, local processes that share each step's --batch-size (DDP); auto: one per usable "
+        "core, as many as divide the batch evenly; 1: one process",
+    )
     p.add_argument("--track-temperature", type=float, default=0.1, help="tau of the tracking loss")
     p.add_argument("--track-gap", type=int, default=1, help="frames apart that still count as nearby")
     p.add_argument(
@@ -94,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
         if args.stage != 2 or args.init is None:
             raise SystemExit("--as-variant needs --stage 2 and --init (a stage-1 checkpoint to build on)")
         overrides["variant"] = args.as_variant
+    _split_over_cores(args)
 
     request = TrainRequest(
         stage=args.stage,
@@ -142,3 +149,31 @@ def run(args: argparse.Namespace) -> int:
                 f.write(text + "\n")
         sys.stderr.flush()
     return 0
+
+
+def _split_over_cores(args: argparse.Namespace) -> None:
+    """On a CPU, outside a launcher's process group: start one rank per usable core in this process's
+    place, each with its share of the step's batch (`slotvla.train.local_processes`). Returns when
+    this process trains alone."""
+    import os
+    import sys
+
+    from slotvla.cores import usable_cores
+    from slotvla.train.local_processes import processes_for, relaunch
+
+    if "WORLD_SIZE" in os.environ or args.device == "cuda":
+        return
+    try:
+        n = processes_for(args.procs, args.batch_size, usable_cores(), args.threads or 1)
+    except ValueError as exc:
+        raise SystemExit(f"slotvla train: {exc}") from None
+    if n == 1:
+        return
+    import torch
+
+    if args.device == "auto" and torch.cuda.is_available():
+        return
+    print(f"slotvla train: {n} processes on {usable_cores()} cores, a batch of {args.batch_size // n} each "
+          f"(--procs 1 for one process)", file=sys.stderr)  # fmt: skip
+    relaunch(n, sys.argv[1:])
+

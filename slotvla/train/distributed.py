@@ -55,6 +55,16 @@ def barrier(runtime: Runtime) -> None:
         dist.barrier()
 
 
+def sum_over_ranks(value: float, runtime: Runtime) -> float:
+    """`value` summed over every rank (each rank must call it at the same point); itself in one process.
+    CPU seconds, for one: a run's cost is all its processes' time, not rank 0's."""
+    if runtime.world == 1:
+        return value
+    total = torch.tensor([value], dtype=torch.float64, device=runtime.device)  # NCCL reduces GPU tensors only
+    dist.all_reduce(total)
+    return float(total.item())
+
+
 def teardown(runtime: Runtime) -> None:
     """Leave the process group if this process joined one."""
     if runtime.world > 1 and dist.is_initialized():

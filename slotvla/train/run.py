@@ -175,7 +175,8 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
     from slotvla.actions import ActionCodec, percentiles
     from slotvla.checkpoint import CARD_FILE, save_checkpoint
     from slotvla.train.card import history_after, read_history, render_card, write_history
-    from slotvla.train.distributed import barrier, setup_runtime, teardown
+    from slotvla.train.distributed import barrier, setup_runtime, sum_over_ranks, teardown
+    from slotvla.train.local_processes import split_batch
     from slotvla.train.losses import Stage1Weights
     from slotvla.train.trainer import TrainConfig, fit
 
@@ -196,7 +197,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
     cfg = TrainConfig(
         stage=req.stage,
         steps=req.steps,
-        batch_size=req.batch_size,
+        batch_size=split_batch(req.batch_size, runtime.world),  # this process's share of the step
         lr=req.lr,
         warmup_steps=req.warmup_steps,
         weight_decay=req.weight_decay,
@@ -245,7 +246,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
         extra_state=extra,
         metrics=metrics,
     )
-    cpu_s = process_cpu_s() - cpu_at_start
+    cpu_s = sum_over_ranks(process_cpu_s() - cpu_at_start, runtime)  # every rank's share
     quality = None
     if req.stage == 1 and result.end_step == req.steps and runtime.is_main:
         quality = _quality(model, objective, req, runtime.device, collate)

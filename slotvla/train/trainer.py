@@ -27,7 +27,7 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 
 from slotvla.cpu_time import process_cpu_s
-from slotvla.train.distributed import Runtime, barrier, mean_across
+from slotvla.train.distributed import Runtime, barrier, mean_across, sum_over_ranks
 from slotvla.train.loss_log import LossLog, plot_loss_log
 from slotvla.train.train_state import find_train_state, load_train_state, save_train_state
 
@@ -247,11 +247,12 @@ def fit(
         bar.set_postfix(loss=f"{values['loss']:.3f}", fps=f"{fps:.1f}", refresh=False)
         done = step + 1
         if done % cfg.save_every == 0 or done == stop:
+            # what the run has cost so far, so that a chunk killed after this save is not lost (every
+            # rank's CPU since it started, the data-loader workers once reaped; a state saved before
+            # states kept it counts from here on)
+            cpu_s = sum_over_ranks(process_cpu_s(), runtime)
             if runtime.is_main:
-                # what the run has cost so far, so that a chunk killed after this save is not lost
-                # (this process's CPU since it started, the data-loader workers once reaped; a state
-                # saved before states kept it counts from here on)
-                spent = {"cpu_s": (earlier_cpu_s or 0.0) + process_cpu_s()}
+                spent = {"cpu_s": (earlier_cpu_s or 0.0) + cpu_s}
                 save_train_state(state_dir, model, optimizer, done, {**extra, "spent": spent})
                 # plotting costs about a second: at the end, and at most once a minute before it
                 if done == stop or time.perf_counter() - t_plot > 60:

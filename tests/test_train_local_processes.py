@@ -1,0 +1,111 @@
+"""`slotvla train` on a CPU splits each step's batch over one process per usable core (DDP over gloo)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from slotvla.data.annotate import write_episode
+from slotvla.train.local_processes import SPLIT_BATCH_ENV, processes_for, split_batch
+from slotvla.train.trainer import StepBatchSampler
+
+SIZE = 128  # the tiny preset's image size
+
+
+@pytest.mark.parametrize(
+    ("requested", "batch", "cores", "threads", "expected"),
+    [
+        ("auto", 8, 2, 1, 2),
+        ("auto", 8, 1, 1, 1),
+        ("auto", 8, 6, 1, 4),  # the most processes that split the batch evenly
+        ("auto", 3, 2, 1, 1),  # an odd batch stays in one process
+        ("auto", 8, 64, 1, 8),
+        ("auto", 8, 4, 2, 2),  # two threads each: half as many processes
+        ("1", 8, 16, 1, 1),
+        ("4", 8, 1, 1, 4),  # asked for: even beyond the cores
+    ],
+)
+def test_how_many_processes_share_a_step(requested, batch, cores, threads, expected):
+    assert processes_for(requested, batch, cores, threads) == expected
+
+
+def test_a_count_that_does_not_split_the_batch_is_refused():
+    with pytest.raises(ValueError, match="--procs is 3, expected a number >= 1 that divides --batch-size 8"):
+        processes_for("3", 8, 4)
+    with pytest.raises(ValueError, match="--procs is 'many'"):
+        processes_for("many", 8, 4)
+
+
+def test_ranks_read_the_windows_one_process_would(monkeypatch):
+    # one global draw per step, sliced per rank: 2 ranks x 4 read what 1 x 8 reads, in the same order
+    one = StepBatchSampler(1000, 8, seed=3, start=0, stop=5)
+    ranks = [StepBatchSampler(1000, 4, seed=3, start=0, stop=5, rank=r, world=2) for r in (0, 1)]
+    assert [a + b for a, b in zip(*ranks, strict=True)] == list(one)
+    monkeypatch.setenv(SPLIT_BATCH_ENV, "1")
+    assert split_batch(8, 2) == 4
+    with pytest.raises(ValueError, match="does not split evenly over 3"):
+        split_batch(8, 3)
+    monkeypatch.delenv(SPLIT_BATCH_ENV)
+    assert split_batch(8, 2) == 8  # a torchrun the user started: --batch-size is per process
+
+
+def _toy_libero_plus(root: Path) -> None:
+    """One task, four short episodes of two drifting boxes, in the annotator's own layout."""
+    path = root / "libero_object" / "pick_up_the_box.hdf5"
+    path.parent.mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    T = 6
+    with h5py.File(path, "w") as f:
+        f.attrs.update(suite="libero_object", task_name=path.stem, instruction="pick up the box",
+                       camera="agentview", image_size=SIZE, objects=json.dumps(["box_1", "robot"]),
+                       relevant=json.dumps([True, True]))  # fmt: skip
+        for i in range(4):
+            instance = np.zeros((T, SIZE, SIZE), np.uint8)
+            boxes = np.zeros((T, 2, 4), np.float32)
+            for t in range(T):
+                for g in range(2):
+                    r, c = 20 + 40 * g, 10 + 8 * t + i
+                    instance[t, r : r + 16, c : c + 24] = g + 1
+                    boxes[t, g] = [(c + 12) / SIZE, (r + 8) / SIZE, 24 / SIZE, 16 / SIZE]
+            g = f.create_group(f"data/demo_{i}")
+            write_episode(g, {
+                "rgb": rng.integers(0, 256, (T, SIZE, SIZE, 3), dtype=np.uint8),
+                "depth": (instance > 0).astype(np.float16),
+                "instance": instance,
+                "boxes": boxes,
+                "box_valid": np.ones((T, 2), bool),
+                "actions": rng.uniform(-1, 1, (T, 7)).astype(np.float32),
+                "proprio": rng.normal(size=(T, 8)).astype(np.float32),
+                "states": np.zeros((T, 3)),
+                "frame_index": np.arange(T),
+            })  # fmt: skip
+            g.attrs["complete"] = True
+
+
+@pytest.mark.slow
+def test_the_train_command_splits_its_batch_over_processes(tmp_path):
+    _toy_libero_plus(tmp_path / "data")
+    launched = ("WORLD_SIZE", "RANK", "LOCAL_RANK", SPLIT_BATCH_ENV)
+    env = {k: v for k, v in os.environ.items() if k not in launched}
+    common = [sys.executable, "-m", "slotvla.cli", "train", "--stage", "1", "--data", str(tmp_path / "data"),
+              "--steps", "2", "--batch-size", "4", "--window", "3", "--slots", "4",
+              "--quality-windows", "2"]  # fmt: skip
+    runs = {}
+    for procs in ("1", "2"):
+        out = tmp_path / f"procs{procs}"
+        r = subprocess.run([*common, "--procs", procs, "--out", str(out)], env=env, capture_output=True,
+                           text=True, timeout=600)  # fmt: skip
+        assert r.returncode == 0, r.stderr[-3000:]
+        runs[procs] = json.loads((out / "training.json").read_text())["runs"][-1]
+        assert (out / "model.safetensors").is_file()
+    assert runs["1"]["world"] == 1 and runs["2"]["world"] == 2
+    assert runs["1"]["batch_size"] == runs["2"]["batch_size"] == 4  # the step's batch, as asked
+    assert runs["2"]["finished"] and runs["2"]["end_step"] == 2
+    assert runs["2"]["cpu_s"] > 0 and "--procs 2" in runs["2"]["command"]
