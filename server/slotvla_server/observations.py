@@ -110,18 +110,19 @@ def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.n
             )
     images = np.stack(frames)  # (n_cameras, H, W, 3) uint8, writable: the one copy of the pixels kept
 
-    if len(obs.proprio) != spec.proprio_dim:
-        raise InvalidArgument(
-            f"observation.proprio has {len(obs.proprio)} values, the model expects {spec.proprio_dim}"
-        )
-    proprio = np.asarray(obs.proprio, dtype=np.float32)  # (proprio_dim,)
-    if not np.isfinite(proprio).all():
-        bad = [i for i, v in enumerate(obs.proprio) if not math.isfinite(v)]
+    # A handful of floats, checked as Python floats: right after a model step each numpy call runs
+    # cold (20-35 us in place against 1-3 us in a loop), and a check per entry made a dozen of them.
+    values = list(obs.proprio)
+    if len(values) != spec.proprio_dim:
+        raise InvalidArgument(f"observation.proprio has {len(values)} values, the model expects {spec.proprio_dim}")
+    if not all(map(math.isfinite, values)):
+        bad = [i for i, v in enumerate(values) if not math.isfinite(v)]
         raise InvalidArgument(f"observation.proprio has non-finite values (NaN or inf) at index {bad}")
+    proprio = np.array(values, dtype=np.float32)  # (proprio_dim,)
     for i, (low, high) in enumerate(spec.proprio_range):
-        if not low <= proprio[i] <= high:
+        if not low <= values[i] <= high:  # a proto float: the float32 the model gets, exactly
             raise InvalidArgument(
-                f"observation.proprio[{i}] is {float(obs.proprio[i]):.6g}, expected {low:g} to {high:g} "
+                f"observation.proprio[{i}] is {float(values[i]):.6g}, expected {low:g} to {high:g} "
                 f"(the physical range of that entry; see ModelInfo.proprio_meaning for its units)"
             )
     return images, proprio
