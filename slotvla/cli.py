@@ -94,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     # the only options before the subcommand are -h/--help, so its name is the first other word
     command = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(command).parse_args(argv)
+    args._argv = argv  # what this call was given (a command that starts itself again repeats it)
     return int(args._module.run(args) or 0)
 
 

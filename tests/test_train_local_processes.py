@@ -90,22 +90,27 @@ def _toy_libero_plus(root: Path) -> None:
 
 
 @pytest.mark.slow
-def test_the_train_command_splits_its_batch_over_processes(tmp_path):
+def test_the_train_command_splits_stage2_over_the_cores_and_stage1_when_asked(tmp_path):
+    from slotvla.cores import usable_cores
+
     _toy_libero_plus(tmp_path / "data")
     launched = ("WORLD_SIZE", "RANK", "LOCAL_RANK", SPLIT_BATCH_ENV)
     env = {k: v for k, v in os.environ.items() if k not in launched}
-    common = [sys.executable, "-m", "slotvla.cli", "train", "--stage", "1", "--data", str(tmp_path / "data"),
-              "--steps", "2", "--batch-size", "4", "--window", "3", "--slots", "4",
-              "--quality-windows", "2"]  # fmt: skip
-    runs = {}
-    for procs in ("1", "2"):
-        out = tmp_path / f"procs{procs}"
-        r = subprocess.run([*common, "--procs", procs, "--out", str(out)], env=env, capture_output=True,
+    common = [sys.executable, "-m", "slotvla.cli", "train", "--data", str(tmp_path / "data"), "--steps", "2",
+              "--batch-size", "4", "--window", "3", "--quality-windows", "2", "--json", "-"]  # fmt: skip
+
+    def train(out: str, *extra: str) -> tuple[dict, list[str]]:
+        r = subprocess.run([*common, *extra, "--out", str(tmp_path / out)], env=env, capture_output=True,
                            text=True, timeout=600)  # fmt: skip
         assert r.returncode == 0, r.stderr[-3000:]
-        runs[procs] = json.loads((out / "training.json").read_text())["runs"][-1]
-        assert (out / "model.safetensors").is_file()
-    assert runs["1"]["world"] == 1 and runs["2"]["world"] == 2
-    assert runs["1"]["batch_size"] == runs["2"]["batch_size"] == 4  # the step's batch, as asked
-    assert runs["2"]["finished"] and runs["2"]["end_step"] == 2
-    assert runs["2"]["cpu_s"] > 0 and "--procs 2" in runs["2"]["command"]
+        assert (tmp_path / out / "model.safetensors").is_file()
+        return json.loads((tmp_path / out / "training.json").read_text())["runs"][-1], r.stdout.splitlines()
+
+    s1, _ = train("s1", "--stage", "1", "--slots", "4")
+    assert s1["world"] == 1  # stage 1 stays in one process unless asked: its tracking loss spans the batch
+    split, printed = train("s1_split", "--stage", "1", "--slots", "4", "--procs", "2")
+    assert split["world"] == 2 and split["batch_size"] == 4 and split["finished"]  # the step's batch, as asked
+    assert split["cpu_s"] > 0 and "--procs 2" in split["command"]
+    assert len(printed) == 1 and json.loads(printed[0])["world"] == 2  # one summary: rank 0's
+    s2, _ = train("s2", "--stage", "2", "--init", str(tmp_path / "s1"))
+    assert s2["world"] == processes_for("auto", 4, usable_cores()) and s2["finished"]

@@ -50,8 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--procs",
         default="auto",
-        help="on a CPU, local processes that share each step's --batch-size (DDP); auto: one per usable "
-        "core, as many as divide the batch evenly; 1: one process",
+        help="on a CPU, local processes that share each step's --batch-size (DDP); auto: for stage 2 one "
+        "per usable core, as many as divide the batch evenly, and one for stage 1; 1: one process",
     )
     p.add_argument("--track-temperature", type=float, default=0.1, help="tau of the tracking loss")
     p.add_argument("--track-gap", type=int, default=1, help="frames apart that still count as nearby")
@@ -89,6 +89,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
     import shlex
     import sys
 
@@ -135,10 +136,10 @@ def run(args: argparse.Namespace) -> int:
         quality_windows=args.quality_windows,
         fed_token_noise=args.fed_token_noise,
         normalize_proprio=not args.no_proprio_norm,
-        command="slotvla " + shlex.join(sys.argv[1:]),
+        command="slotvla " + shlex.join(getattr(args, "_argv", sys.argv[1:])),
     )
     summary = run_training(request)
-    if args.json:
+    if args.json and os.environ.get("RANK", "0") == "0":  # every rank returns a summary; rank 0's is the run's
         import json
 
         text = json.dumps(summary)
@@ -152,16 +153,20 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _split_over_cores(args: argparse.Namespace) -> None:
-    """On a CPU, outside a launcher's process group: start one rank per usable core in this process's
-    place, each with its share of the step's batch (`slotvla.train.local_processes`). Returns when
-    this process trains alone."""
+    """Stage 2 (and dense) on a CPU, outside a launcher's process group: start one rank per usable
+    core in this process's place, each with its share of the step's batch
+    (`slotvla.train.local_processes`). Returns when this process trains alone."""
     import os
     import sys
 
     from slotvla.cores import usable_cores
     from slotvla.train.local_processes import processes_for, relaunch
 
-    if "WORLD_SIZE" in os.environ or args.device == "cuda":
+    if "WORLD_SIZE" in os.environ:
+        return
+    if args.procs == "auto" and args.stage == 1:
+        # stage 1's tracking loss contrasts each slot with the other episodes' slots in its batch: a
+        # share of the batch per process would see fewer of them, so auto keeps it in one process
         return
     try:
         n = processes_for(args.procs, args.batch_size, usable_cores(), args.threads or 1)
@@ -171,9 +176,9 @@ def _split_over_cores(args: argparse.Namespace) -> None:
         return
     import torch
 
-    if args.device == "auto" and torch.cuda.is_available():
-        return
+    kind = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else torch.device(args.device).type
+    if kind != "cpu":
+        return  # GPUs: one process each, started by the user's torchrun
     print(f"slotvla train: {n} processes on {usable_cores()} cores, a batch of {args.batch_size // n} each "
           f"(--procs 1 for one process)", file=sys.stderr)  # fmt: skip
-    relaunch(n, sys.argv[1:])
-
+    relaunch(n, getattr(args, "_argv", sys.argv[1:]))

@@ -1,18 +1,24 @@
-"""`slotvla train` on a CPU splits each step's batch over local processes, one per usable core.
+"""`slotvla train --stage 2` on a CPU splits each step's batch over local processes, one per usable core.
 
-Why processes and not threads: measured on the 2-vCPU VM, quiet, stage 1 on the main-table L-Object data
-(batch 8 x window 4, 24 slots), one process ran 75 frames/s, one process with 2 intra-op threads
-(OMP_WAIT_POLICY=PASSIVE) 74, and two processes with a batch of 4 each 120 (1.6x): the small model's
-ops are too short for a team of threads to pay, while two processes each run a whole step.
+Why processes and not threads: measured on the 2-vCPU VM, quiet, on the main-table L-Object data (batch 8
+x window 4), one process ran stage 2 (ORC) at 81.7 frames/s and two processes with a batch of 4 each at
+139.7 (1.71x); stage 1 (24 slots) went from 80-82 to 119-122 frames/s with `--procs 2`, while one
+process with 2 intra-op threads (OMP_WAIT_POLICY=PASSIVE) ran it at 74 against 75 with one thread: the
+small model's ops are too short for a team of threads to pay, while two processes each run a whole step.
 
 The same data either way: the sampler draws one global batch of `--batch-size` windows per step and
 each process takes its share (`StepBatchSampler`), and gradients are averaged over them (DDP over gloo),
-so 2 x 4 reads the same windows in the same order as 1 x 8. What differs: the random draws inside the
-model (the slots' initial noise) come from each rank's copy of the generator, so the two halves of a
-batch draw the same noise where one process draws it fresh for every window, and a loss normalised
-over the batch is normalised over each half (a toy run's first-step loss: 11.5 against 12.2).
+so 2 x 4 reads the same windows in the same order as 1 x 8. Stage 2's loss is a mean over windows of
+each window's own terms, so it is the same objective. What still differs: the random draws inside the
+model come from each rank's copy of the generator, so the two halves of a batch draw the same noise
+where one process draws it fresh for every window. Stage 1 is not split unless asked (`--procs N`): its
+tracking loss contrasts each slot with the slots of the other episodes in the batch, so a share of the
+batch would see fewer of them, and its losses are normalised over each share (a toy run's first-step
+loss: 11.5 against 12.2).
+
 The processes are started by torch's own launcher (`torch.distributed.run`, as `torchrun` would), which
-replaces this process: a SIGTERM to it (`timeout`) reaches every rank.
+replaces this process: a SIGTERM to it (`timeout`) reaches every rank through the launcher, which
+starts them in sessions of their own; a SIGKILL to the launcher leaves them running.
 """
 
 from __future__ import annotations
