@@ -41,8 +41,12 @@ def _parsed(*argv: str) -> argparse.Namespace:
     return parser.parse_args(["--suite", "libero_object", "--target", "127.0.0.1:1", *argv])
 
 
-def test_eval_takes_the_default_unless_told():
-    assert build_config(_parsed()).worker.inflight == default_inflight(2)
+def test_eval_takes_the_default_unless_told(monkeypatch):
+    import slotvla_eval.config
+
+    asked = []
+    monkeypatch.setattr(slotvla_eval.config, "default_inflight", lambda workers: asked.append(workers) or 3)
+    assert build_config(_parsed("--workers", "5")).worker.inflight == 3 and asked == [5]
     assert build_config(_parsed("--inflight", "1")).worker.inflight == 1
     with pytest.raises(ValueError, match="inflight is 0"):
         build_config(_parsed("--inflight", "0"))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import math
 import re
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,6 +82,11 @@ def _decode_raw(img: pb.Image, size: int) -> np.ndarray:
     return np.frombuffer(data, dtype=np.uint8).reshape(size, size, 3)
 
 
+def _float32(x: float) -> float:
+    """`x` rounded to the nearest float32, as a Python float."""
+    return struct.unpack("f", struct.pack("f", x))[0]
+
+
 def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.ndarray, np.ndarray]:
     """-> images (n_cameras, H, W, 3) uint8 in spec.cameras order, proprio (proprio_dim,) float32."""
     by_camera: dict[str, pb.Image] = {}
@@ -120,7 +126,8 @@ def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.n
         raise InvalidArgument(f"observation.proprio has non-finite values (NaN or inf) at index {bad}")
     proprio = np.array(values, dtype=np.float32)  # (proprio_dim,)
     for i, (low, high) in enumerate(spec.proprio_range):
-        if not low <= values[i] <= high:  # a proto float: the float32 the model gets, exactly
+        # a proto float is a float32; so are the bounds it is held to (float32(pi) is above math.pi)
+        if not _float32(low) <= values[i] <= _float32(high):
             raise InvalidArgument(
                 f"observation.proprio[{i}] is {float(values[i]):.6g}, expected {low:g} to {high:g} "
                 f"(the physical range of that entry; see ModelInfo.proprio_meaning for its units)"
