@@ -71,8 +71,23 @@ training_data() {
   if (( NOISY_PER_TASK > 0 )); then echo "$DATA/libero_plus,$DATA/libero_plus_noise"; else echo "$DATA/libero_plus"; fi
 }
 
+# A suite's data is finished once its annotation runs wrote their records: `slotvla annotate` writes its
+# --json at the end of a run it completed, so a step cut short (a timeout mid-annotation) has none, and
+# training then would read part of the demos under the same --data as the whole.
+data_finished() {
+  local suite=$1 missing=()
+  [[ -f $RUNS/$suite/annotate.json ]] || missing+=("$RUNS/$suite/annotate.json")
+  if (( NOISY_PER_TASK > 0 )); then
+    [[ -f $RUNS/$suite/annotate_noise.json ]] || missing+=("$RUNS/$suite/annotate_noise.json")
+  fi
+  (( ${#missing[@]} == 0 )) && return 0
+  echo "main_table.sh: $suite's data is not finished (no ${missing[*]}): run 'SUITES=$suite bash pipelines/main_table.sh data' to its end first" >&2
+  return 1
+}
+
 train() {
   for suite in $SUITES; do
+    data_finished "$suite" || exit 4
     local n; n=$(slots_of "$suite")
     local common=(--data "$(training_data)" --suites "$suite" --batch-size "$BATCH" --window "$WINDOW")
     finished_on "$RUNS/$suite/s1" 1 "$(training_data)" || slotvla train --stage 1 "${common[@]}" --variant orc \

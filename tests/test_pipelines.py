@@ -146,3 +146,14 @@ def test_a_checkpoint_trained_on_other_data_stops_the_pipeline_instead_of_being_
     assert "--data clean," in other.stderr and "move the checkpoint away" in other.stderr
     (ckpt / "training.json").write_text(json.dumps({"runs": [{"stage": 2, "finished": False, "data": "clean"}]}))
     assert finished_on("clean,noisy").stdout.strip() == "train"  # unfinished: trained (resumed)
+
+
+def test_the_main_table_trains_no_suite_whose_annotation_was_cut_short(tmp_path):
+    runs = tmp_path / "runs"
+    (runs / "libero_object").mkdir(parents=True)
+    (runs / "libero_object" / "annotate.json").write_text("{}")  # the clean demos' annotation finished
+    env = {**os.environ, "RUNS": str(runs), "DATA": str(tmp_path / "data"), "SUITES": "libero_object"}
+    cut = subprocess.run(["bash", str(ROOT / "pipelines" / "main_table.sh"), "train"], capture_output=True,
+                         text=True, env=env, timeout=60)  # fmt: skip
+    assert cut.returncode == 4 and "stage 1" not in cut.stderr
+    assert "libero_object's data is not finished" in cut.stderr and "annotate_noise.json" in cut.stderr
