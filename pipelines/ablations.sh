@@ -97,9 +97,12 @@ train() {
   read -r s1_steps s1_batch s1_window s1_lr s1_rank s1_mobj s1_mrel <<< "$s1"
   read -r s2_steps s2_batch s2_window s2_lr _ _ _ <<< "$s2"
   read -r slots queries <<< "$main_shape"
-  local roots; roots=$(trained_data "$MAIN/s1" 1)  # the main table's data, noisy demos included
+  local s1_roots roots
+  s1_roots=$(trained_data "$MAIN/s1" 1)  # the main table's stage-1 data (its clean demos)
+  roots=$(trained_data "$MAIN/orc" 2)    # and its stage-2 data, noisy demos included
   local data=(--data "$roots" --suites "$SUITE")
-  finished_on "$ABL/s1-nocarry" 1 "$roots" || slotvla train --stage 1 "${data[@]}" --batch-size "$s1_batch" --window "$s1_window" \
+  finished_on "$ABL/s1-nocarry" 1 "$s1_roots" || slotvla train --stage 1 --data "$s1_roots" --suites "$SUITE" \
+    --batch-size "$s1_batch" --window "$s1_window" \
     --variant orc --slots "$slots" --relation-queries "$queries" --kept-slots 4 --no-carryover \
     --steps "$s1_steps" --lr "$s1_lr" --relevance-rank "$s1_rank" --match-objectness "$s1_mobj" \
     --match-relevance "$s1_mrel" --out "$ABL/s1-nocarry"

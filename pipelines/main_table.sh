@@ -26,6 +26,9 @@ NOISY_PER_TASK=${NOISY_PER_TASK:-25}
 ACTION_NOISE=${ACTION_NOISE:-0.4}
 GRIPPER_NOISE=${GRIPPER_NOISE:-0.01}
 S1_STEPS=${S1_STEPS:-6000}             # stage 1 (shared by ORC and OC)
+# stage 1 reads the clean demos alone: on L-Object, with the noisy ones beside them its held-out kept
+# cover fell from 0.618 to 0.496 (docs/main_table.md#stage-1); stage 2 and dense read both
+S1_DATA=${S1_DATA:-$DATA/libero_plus}
 S2_STEPS=${S2_STEPS:-8000}             # stage 2 of ORC and OC, and dense's only stage: one budget in frames
 # stage 1's objective beyond the paper's (docs/training.md): kept cover 0.25 -> 0.52 in its A/B
 S1_MATCH_OBJECTNESS=${S1_MATCH_OBJECTNESS:-1}
@@ -66,7 +69,7 @@ data() {
   slotvla stats "$DATA/libero_plus" --json > "$RUNS/libero_plus_stats.json"
 }
 
-# what every training reads: the clean demos, and the noisy ones beside them
+# what stage 2 (ORC, OC) and dense read: the clean demos, and the noisy ones beside them
 training_data() {
   if (( NOISY_PER_TASK > 0 )); then echo "$DATA/libero_plus,$DATA/libero_plus_noise"; else echo "$DATA/libero_plus"; fi
 }
@@ -90,7 +93,8 @@ train() {
     data_finished "$suite" || exit 4
     local n; n=$(slots_of "$suite")
     local common=(--data "$(training_data)" --suites "$suite" --batch-size "$BATCH" --window "$WINDOW")
-    finished_on "$RUNS/$suite/s1" 1 "$(training_data)" || slotvla train --stage 1 "${common[@]}" --variant orc \
+    finished_on "$RUNS/$suite/s1" 1 "$S1_DATA" || slotvla train --stage 1 --data "$S1_DATA" --suites "$suite" \
+      --batch-size "$BATCH" --window "$WINDOW" --variant orc \
       --slots "$n" --relation-queries "$n" --kept-slots 4 --steps "$S1_STEPS" --lr 3e-4 \
       --match-objectness "$S1_MATCH_OBJECTNESS" --match-relevance "$S1_MATCH_RELEVANCE" --relevance-rank "$S1_RANK" \
       --out "$RUNS/$suite/s1"

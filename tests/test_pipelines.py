@@ -157,3 +157,17 @@ def test_the_main_table_trains_no_suite_whose_annotation_was_cut_short(tmp_path)
                          text=True, env=env, timeout=60)  # fmt: skip
     assert cut.returncode == 4 and "stage 1" not in cut.stderr
     assert "libero_object's data is not finished" in cut.stderr and "annotate_noise.json" in cut.stderr
+
+
+def test_the_main_tables_stage_1_reads_the_clean_demos_alone(tmp_path):
+    runs, data = tmp_path / "runs", tmp_path / "data"
+    (runs / "libero_object" / "s1").mkdir(parents=True)
+    for record in ("annotate.json", "annotate_noise.json"):
+        (runs / "libero_object" / record).write_text("{}")
+    both = f"{data}/libero_plus,{data}/libero_plus_noise"
+    s1 = {"runs": [{"stage": 1, "finished": True, "data": both}]}  # a stage 1 on clean and noisy demos
+    (runs / "libero_object" / "s1" / "training.json").write_text(json.dumps(s1))
+    env = {**os.environ, "RUNS": str(runs), "DATA": str(data), "SUITES": "libero_object"}
+    done = subprocess.run(["bash", str(ROOT / "pipelines" / "main_table.sh"), "train"], capture_output=True,
+                          text=True, env=env, timeout=60)  # fmt: skip
+    assert done.returncode == 3 and "move the checkpoint away" in done.stderr  # not skipped into the table
