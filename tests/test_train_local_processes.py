@@ -11,10 +11,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import torch
 
 from slotvla.data.annotate import write_episode
 from slotvla.train.local_processes import SPLIT_BATCH_ENV, processes_for, split_batch
 from slotvla.train.trainer import StepBatchSampler
+from slotvla.train.window import batch_draw
 
 SIZE = 128  # the tiny preset's image size
 
@@ -54,6 +56,24 @@ def test_ranks_read_the_windows_one_process_would(monkeypatch):
         split_batch(8, 3)
     monkeypatch.delenv(SPLIT_BATCH_ENV)
     assert split_batch(8, 2) == 8  # a torchrun the user started: --batch-size is per process
+
+
+@pytest.mark.parametrize(
+    "draw",
+    [torch.randn, lambda shape: torch.rand(shape), lambda shape: torch.randint(256, shape)],
+    ids=["slot noise", "fed-token mask", "fed-token bins"],
+)
+def test_ranks_draw_the_noise_one_process_would(draw):
+    # every rank's generator starts from the run's seed; each keeps its rows of the whole step's draw
+    torch.manual_seed(7)
+    one = [batch_draw(draw, (8, 3, 5), share=(0, 1)) for _ in range(2)]  # two steps of one process
+    ranks = []
+    for rank in (0, 1):
+        torch.manual_seed(7)
+        ranks.append([batch_draw(draw, (4, 3, 5), share=(rank, 2)) for _ in range(2)])
+    for step in range(2):
+        assert torch.equal(torch.cat([ranks[0][step], ranks[1][step]]), one[step])
+    assert not torch.equal(ranks[0][0], ranks[1][0])  # the two halves of a step draw different noise
 
 
 def _toy_libero_plus(root: Path) -> None:

@@ -9,12 +9,11 @@ small model's ops are too short for a team of threads to pay, while two processe
 The same data either way: the sampler draws one global batch of `--batch-size` windows per step and
 each process takes its share (`StepBatchSampler`), and gradients are averaged over them (DDP over gloo),
 so 2 x 4 reads the same windows in the same order as 1 x 8. Stage 2's loss is a mean over windows of
-each window's own terms, so it is the same objective. What still differs: the random draws inside the
-model come from each rank's copy of the generator, so the two halves of a batch draw the same noise
-where one process draws it fresh for every window. Stage 1 is not split unless asked (`--procs N`): its
-tracking loss contrasts each slot with the slots of the other episodes in the batch, so a share of the
-batch would see fewer of them, and its losses are normalised over each share (a toy run's first-step
-loss: 11.5 against 12.2).
+each window's own terms, so it is the same objective, and the random draws inside it (slot noise, fed
+token noise) are the whole step's, of which each rank keeps its rows (`window.batch_draw`). Stage 1 is
+not split unless asked (`--procs N`): its tracking loss contrasts each slot with the slots of the other
+episodes in the batch, so a share of the batch would see fewer of them, and its losses are normalised
+over each share (a toy run's first-step loss: 11.5 against 12.2).
 
 The processes are started by torch's own launcher (`torch.distributed.run`, as `torchrun` would), which
 replaces this process: a SIGTERM to it (`timeout`) reaches every rank through the launcher, which

@@ -13,7 +13,7 @@ from torch import Tensor, nn
 from slotvla.actions import ActionCodec
 from slotvla.model.slotvla import SlotVLA
 from slotvla.train.losses import action_loss
-from slotvla.train.window import camera_images, encode_instructions, run_window, slot_noise
+from slotvla.train.window import batch_draw, camera_images, encode_instructions, run_window, slot_noise
 
 
 def frozen_modules(model: SlotVLA) -> list[nn.Module]:
@@ -48,8 +48,9 @@ def corrupt_fed_bins(bins: Tensor, probability: float, n_bins: int) -> Tensor:
     """
     if probability <= 0:
         return bins
-    noise = torch.randint_like(bins, n_bins)
-    return torch.where(torch.rand(bins.shape, device=bins.device) < probability, noise, bins)
+    noise = batch_draw(lambda shape: torch.randint(n_bins, shape, device=bins.device), bins.shape)
+    fed_noise = batch_draw(lambda shape: torch.rand(shape, device=bins.device), bins.shape) < probability
+    return torch.where(fed_noise, noise, bins)
 
 
 class Stage2Objective:

@@ -8,9 +8,11 @@ carried slots, so stage 1 trains the carryover as it is used.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+import torch.distributed as dist
 from torch import Tensor
 
 from slotvla.model.slotvla import Perception, SlotVLA
@@ -60,8 +62,30 @@ def run_window(
     return out
 
 
+def step_share() -> tuple[int, int]:
+    """(rank, world): which share of the step's batch this process trains; (0, 1) in one process."""
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def batch_draw(
+    draw: Callable[[tuple[int, ...]], Tensor], shape: tuple[int, ...], share: tuple[int, int] | None = None
+) -> Tensor:
+    """`draw(shape)` for this process's B = shape[0] rows of a step whose batch is split over processes.
+
+    Every rank draws the rows of the whole step, B x world, from its copy of the global generator
+    (the copies start from one seed and draw alike, so they stay in step) and keeps its own slice: a
+    step split over processes draws what one process draws for the whole batch, where drawing B rows
+    on each rank would give every share the same noise. `share`: (rank, world), default `step_share()`.
+    """
+    rank, world = share or step_share()
+    b = shape[0]
+    return draw((b * world, *shape[1:]))[rank * b : (rank + 1) * b]
+
+
 def slot_noise(model: SlotVLA, batch: int, device: torch.device) -> Tensor | None:
     """(B, K, d) standard normal draws from the global generator (saved with the training state)."""
     if model.cfg.variant == "dense":
         return None
-    return torch.randn(batch, model.cfg.num_slots, model.cfg.d_model).to(device)
+    return batch_draw(torch.randn, (batch, model.cfg.num_slots, model.cfg.d_model)).to(device)
