@@ -180,7 +180,11 @@ def fit(
         step_module = torch.nn.parallel.DistributedDataParallel(
             step_module,
             device_ids=[device.index] if device.type == "cuda" else None,
-            find_unused_parameters=True,
+            # The same parameters take part in every step of a run, so DDP learns which once, on the first
+            # step, instead of walking the autograd graph for unused ones on every step (torch found none
+            # in ORC's stage 2, and an hf decoder trained whole leaves its lm_head out every time).
+            static_graph=True,
+            broadcast_buffers=False,  # the model's buffers are constants (positions, pixel mean and std)
         )
     log = LossLog(out / f"loss_stage{cfg.stage}.jsonl", resume_step=start) if runtime.is_main else None
     sampler = StepBatchSampler(len(dataset), cfg.batch_size, cfg.seed, start, stop, runtime.rank, runtime.world)
