@@ -74,17 +74,20 @@ training_data() {
   if (( NOISY_PER_TASK > 0 )); then echo "$DATA/libero_plus,$DATA/libero_plus_noise"; else echo "$DATA/libero_plus"; fi
 }
 
-# A suite's data is finished once its annotation runs wrote their records: `slotvla annotate` writes its
-# --json at the end of a run it completed, so a step cut short (a timeout mid-annotation) has none, and
-# training then would read part of the demos under the same --data as the whole.
+# A suite's data is finished once its annotation runs wrote their records and the data on disk is what
+# they recorded: `slotvla annotate` writes its --json at the end of a run it completed, so a step cut
+# short (a timeout mid-annotation) has none; and since the records are in git and the data is not, a
+# clone whose own annotation was cut short has the records but part of the frames
+# (pipelines/lib/annotation_record.py). Training then would read part of the demos under the same --data.
 data_finished() {
   local suite=$1 missing=()
-  [[ -f $RUNS/$suite/annotate.json ]] || missing+=("$RUNS/$suite/annotate.json")
+  python3 pipelines/lib/annotation_record.py "$RUNS/$suite/annotate.json" "$DATA/libero_plus" || missing+=("$RUNS/$suite/annotate.json")
   if (( NOISY_PER_TASK > 0 )); then
-    [[ -f $RUNS/$suite/annotate_noise.json ]] || missing+=("$RUNS/$suite/annotate_noise.json")
+    python3 pipelines/lib/annotation_record.py "$RUNS/$suite/annotate_noise.json" "$DATA/libero_plus_noise" \
+      || missing+=("$RUNS/$suite/annotate_noise.json")
   fi
   (( ${#missing[@]} == 0 )) && return 0
-  echo "main_table.sh: $suite's data is not finished (no ${missing[*]}): run 'SUITES=$suite bash pipelines/main_table.sh data' to its end first" >&2
+  echo "main_table.sh: $suite's data is not finished (not as ${missing[*]} recorded): run 'SUITES=$suite bash pipelines/main_table.sh data' to its end first" >&2
   return 1
 }
 

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import h5py
 import pytest
 from test_eval_results import _ABLATED, _ablation_run
 
@@ -148,26 +149,54 @@ def test_a_checkpoint_trained_on_other_data_stops_the_pipeline_instead_of_being_
     assert finished_on("clean,noisy").stdout.strip() == "train"  # unfinished: trained (resumed)
 
 
+def _annotated(root: Path, demos: dict[str, bool], frames: int = 10) -> None:
+    """A LIBERO+ file of one libero_object task with these demos (name -> written to the end)."""
+    path = root / "libero_object" / "pick_up_the_box.hdf5"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, "a") as f:
+        for name, complete in demos.items():
+            f.create_group(f"data/{name}").attrs.update(complete=complete, cpu_s=1.0, frames=frames)
+
+
+def _record(path: Path, recorded_frames: int) -> None:
+    """The --json of an annotation run that finished with `recorded_frames` in its one task's file."""
+    task = {"task": "pick_up_the_box", "suite": "libero_object", "demos": 2, "frames": recorded_frames}
+    path.write_text(json.dumps({"recorded_frames": recorded_frames, "tasks": [task]}))
+
+
+def _main_table(step: str, runs: Path, data: Path) -> subprocess.CompletedProcess:
+    path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"  # this environment's python3
+    env = {**os.environ, "PATH": path, "RUNS": str(runs), "DATA": str(data), "SUITES": "libero_object"}
+    return subprocess.run(["bash", str(ROOT / "pipelines" / "main_table.sh"), step], capture_output=True,
+                          text=True, env=env, timeout=120)  # fmt: skip
+
+
 def test_the_main_table_trains_no_suite_whose_annotation_was_cut_short(tmp_path):
-    runs = tmp_path / "runs"
+    runs, data = tmp_path / "runs", tmp_path / "data"
     (runs / "libero_object").mkdir(parents=True)
-    (runs / "libero_object" / "annotate.json").write_text("{}")  # the clean demos' annotation finished
-    env = {**os.environ, "RUNS": str(runs), "DATA": str(tmp_path / "data"), "SUITES": "libero_object"}
-    cut = subprocess.run(["bash", str(ROOT / "pipelines" / "main_table.sh"), "train"], capture_output=True,
-                         text=True, env=env, timeout=60)  # fmt: skip
+    _annotated(data / "libero_plus", {"demo_0": True, "demo_1": True})
+    _record(runs / "libero_object" / "annotate.json", 20)  # the clean demos' annotation finished
+    cut = _main_table("train", runs, data)  # and the noisy demos' run never wrote its record
     assert cut.returncode == 4 and "stage 1" not in cut.stderr
     assert "libero_object's data is not finished" in cut.stderr and "annotate_noise.json" in cut.stderr
+
+    # the records are in git, the data is not: a clone whose own annotation stopped early has both
+    # records and part of the frames
+    _annotated(data / "libero_plus_noise", {"demo_0": True, "demo_1": False})
+    _record(runs / "libero_object" / "annotate_noise.json", 20)
+    cut = _main_table("train", runs, data)
+    assert cut.returncode == 4 and "holds 10 annotated frames of the 20" in cut.stderr
+    assert "annotate.json " not in cut.stderr  # the clean demos' data is whole
 
 
 def test_the_main_tables_stage_1_reads_the_clean_demos_alone(tmp_path):
     runs, data = tmp_path / "runs", tmp_path / "data"
     (runs / "libero_object" / "s1").mkdir(parents=True)
-    for record in ("annotate.json", "annotate_noise.json"):
-        (runs / "libero_object" / record).write_text("{}")
+    for root, record in (("libero_plus", "annotate.json"), ("libero_plus_noise", "annotate_noise.json")):
+        _annotated(data / root, {"demo_0": True})
+        _record(runs / "libero_object" / record, 10)
     both = f"{data}/libero_plus,{data}/libero_plus_noise"
     s1 = {"runs": [{"stage": 1, "finished": True, "data": both}]}  # a stage 1 on clean and noisy demos
     (runs / "libero_object" / "s1" / "training.json").write_text(json.dumps(s1))
-    env = {**os.environ, "RUNS": str(runs), "DATA": str(data), "SUITES": "libero_object"}
-    done = subprocess.run(["bash", str(ROOT / "pipelines" / "main_table.sh"), "train"], capture_output=True,
-                          text=True, env=env, timeout=60)  # fmt: skip
+    done = _main_table("train", runs, data)
     assert done.returncode == 3 and "move the checkpoint away" in done.stderr  # not skipped into the table

@@ -38,7 +38,8 @@ def main(argv: list[str]) -> int:
             return 1
         if what == "finished-on" and runs[-1].get("data") != argv[3]:
             print(f"{ckpt} was trained on --data {runs[-1].get('data')}, this pipeline trains on --data "
-                  f"{argv[3]}: move the checkpoint away (git mv) to train it again, or set NOISY_PER_TASK as it was",
+                  f"{argv[3]}: move the checkpoint away (git mv) to train it again, or give the pipeline "
+                  "the data it read (NOISY_PER_TASK, S1_DATA)",
                   file=sys.stderr)
             return 3
         return 0
