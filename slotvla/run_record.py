@@ -4,6 +4,7 @@ keeps the record of the run that did the work instead of overwriting it with zer
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -22,4 +23,6 @@ def write_run_summary(dest: str | None, summary: dict, did_work: bool) -> None:
     if not did_work and path.is_file():
         print(f"nothing new to record: {path} keeps the summary of the run that made this data", file=sys.stderr)
         return
-    path.write_text(text + "\n")
+    tmp = path.with_name(f"{path.name}.tmp")  # whole or absent: the pipelines read its presence as "finished"
+    tmp.write_text(text + "\n")
+    os.replace(tmp, path)
