@@ -10,7 +10,7 @@ import io
 import math
 import re
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from slotvla_client._proto import policy_pb2 as pb
@@ -21,6 +21,11 @@ _ENCODING_NAMES = {pb.Image.RAW_RGB8: "RAW_RGB8", pb.Image.PNG: "PNG", pb.Image.
 _PIL_FORMAT = {pb.Image.PNG: "PNG", pb.Image.JPEG: "JPEG"}
 
 
+def _float32(x: float) -> float:
+    """`x` rounded to the nearest float32, as a Python float."""
+    return struct.unpack("f", struct.pack("f", x))[0]
+
+
 @dataclass(frozen=True)
 class ObservationSpec:
     """What the model expects of one step's observation (from its PolicySpec)."""
@@ -29,6 +34,13 @@ class ObservationSpec:
     image_size: int
     proprio_dim: int
     proprio_range: tuple[tuple[float, float], ...] = ()  # (low, high) per entry; empty: finite is enough
+    # proprio_range rounded to float32, as what it checks is: a proto float is a float32 (float32(pi) is
+    # above math.pi); rounded once here, not on every request
+    proprio_bounds: tuple[tuple[float, float], ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        bounds = tuple((_float32(low), _float32(high)) for low, high in self.proprio_range)
+        object.__setattr__(self, "proprio_bounds", bounds)
 
 
 _OBJECT_REPR = re.compile(r"<[^<>]* at 0x[0-9a-fA-F]+>")
@@ -82,11 +94,6 @@ def _decode_raw(img: pb.Image, size: int) -> np.ndarray:
     return np.frombuffer(data, dtype=np.uint8).reshape(size, size, 3)
 
 
-def _float32(x: float) -> float:
-    """`x` rounded to the nearest float32, as a Python float."""
-    return struct.unpack("f", struct.pack("f", x))[0]
-
-
 def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.ndarray, np.ndarray]:
     """-> images (n_cameras, H, W, 3) uint8 in spec.cameras order, proprio (proprio_dim,) float32."""
     by_camera: dict[str, pb.Image] = {}
@@ -125,9 +132,9 @@ def decode_observation(obs: pb.Observation, spec: ObservationSpec) -> tuple[np.n
         bad = [i for i, v in enumerate(values) if not math.isfinite(v)]
         raise InvalidArgument(f"observation.proprio has non-finite values (NaN or inf) at index {bad}")
     proprio = np.array(values, dtype=np.float32)  # (proprio_dim,)
-    for i, (low, high) in enumerate(spec.proprio_range):
-        # a proto float is a float32; so are the bounds it is held to (float32(pi) is above math.pi)
-        if not _float32(low) <= values[i] <= _float32(high):
+    for i, (low, high) in enumerate(spec.proprio_bounds):
+        if not low <= values[i] <= high:
+            low, high = spec.proprio_range[i]
             raise InvalidArgument(
                 f"observation.proprio[{i}] is {float(values[i]):.6g}, expected {low:g} to {high:g} "
                 f"(the physical range of that entry; see ModelInfo.proprio_meaning for its units)"
