@@ -26,13 +26,13 @@ def meminfo(tmp_path, available_gb: float):
     ],
 )
 def test_the_default_fits_the_free_memory(tmp_path, available_gb, workers, expected):
-    assert default_inflight(workers, meminfo(tmp_path, available_gb)) == expected
+    assert default_inflight(workers, meminfo=meminfo(tmp_path, available_gb)) == expected
 
 
 def test_unreadable_memory_falls_back_to_the_default(tmp_path):
-    assert default_inflight(2, tmp_path / "missing") == DEFAULT_INFLIGHT
+    assert default_inflight(2, meminfo=tmp_path / "missing") == DEFAULT_INFLIGHT
     (tmp_path / "odd").write_text("MemTotal: 1 kB\n")  # no MemAvailable line (old kernels)
-    assert default_inflight(2, tmp_path / "odd") == DEFAULT_INFLIGHT
+    assert default_inflight(2, meminfo=tmp_path / "odd") == DEFAULT_INFLIGHT
 
 
 def _parsed(*argv: str) -> argparse.Namespace:
@@ -41,12 +41,9 @@ def _parsed(*argv: str) -> argparse.Namespace:
     return parser.parse_args(["--suite", "libero_object", "--target", "127.0.0.1:1", *argv])
 
 
-def test_eval_takes_the_default_unless_told(monkeypatch):
-    import slotvla_eval.config
-
-    asked = []
-    monkeypatch.setattr(slotvla_eval.config, "default_inflight", lambda workers: asked.append(workers) or 3)
-    assert build_config(_parsed("--workers", "5")).worker.inflight == 3 and asked == [5]
+def test_eval_takes_the_default_unless_told():
+    assert build_config(_parsed("--workers", "5")).worker.inflight == default_inflight(5)
+    assert default_inflight(5, requested=7) == 7  # asked for: even beyond what the memory would hold
     assert build_config(_parsed("--inflight", "1")).worker.inflight == 1
     with pytest.raises(ValueError, match="inflight is 0"):
         build_config(_parsed("--inflight", "0"))

@@ -59,7 +59,7 @@ def build_config(args: argparse.Namespace):
     policy = PolicyConfig(kind=kind, target=args.target, token=args.token, deadline_s=args.deadline_s,
                           server_wait_s=args.server_wait_s, cameras=cameras, image_size=args.image_size,
                           label=args.label)
-    inflight = default_inflight(args.workers) if args.inflight is None else args.inflight
+    inflight = default_inflight(args.workers, args.inflight)
     worker = WorkerConfig(policy=policy, inflight=inflight, video_dir="videos" if args.video else None,
                           max_policy_steps=args.max_steps)
     return EvalConfig(suite=args.suite, tasks=args.tasks, trials=args.trials, workers=args.workers,

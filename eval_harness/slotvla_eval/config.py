@@ -16,10 +16,13 @@ DEFAULT_INFLIGHT = 4
 ENV_MEMORY_GB = 1.0  # resident memory one LIBERO env with a camera adds to its worker (measured 0.9 GB)
 
 
-def default_inflight(workers: int, meminfo: Path = Path("/proc/meminfo")) -> int:
-    """DEFAULT_INFLIGHT episodes per worker, fewer where this machine's available memory would not hold
-    `workers` x that many envs with a quarter of it to spare; at least one. Where the memory cannot be
-    read (not Linux), DEFAULT_INFLIGHT. Ray actors on other nodes are sized by this machine's figure."""
+def default_inflight(workers: int, requested: int | None = None, meminfo: Path = Path("/proc/meminfo")) -> int:
+    """Episodes in flight per worker: `requested` (`--inflight`) if given, else DEFAULT_INFLIGHT, fewer
+    where this machine's available memory would not hold `workers` x that many envs with a quarter of it
+    to spare; at least one. Where the memory cannot be read (not Linux), DEFAULT_INFLIGHT. Ray actors on
+    other nodes are sized by this machine's figure."""
+    if requested is not None:
+        return requested
     try:
         fields = dict(line.split(":", 1) for line in meminfo.read_text().splitlines() if ":" in line)
         available_gb = int(fields["MemAvailable"].split()[0]) / 2**20  # kB

@@ -107,7 +107,7 @@ def _measure(args: argparse.Namespace, result: dict) -> None:
         if args.what in ("all", "served"):
             from slotvla_eval.config import default_inflight
 
-            inflight = default_inflight(args.workers) if args.inflight is None else args.inflight
+            inflight = default_inflight(args.workers, args.inflight)
             trials = 6 * inflight if args.trials is None else args.trials
             print(f"measuring env steps/s: served vs zero action, {args.workers} workers ...", file=sys.stderr)
             result["served"] = throughput_bench(target, args.suite, args.tasks, trials, args.max_steps,
