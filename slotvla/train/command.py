@@ -139,15 +139,10 @@ def run(args: argparse.Namespace) -> int:
         command="slotvla " + shlex.join(getattr(args, "_argv", sys.argv[1:])),
     )
     summary = run_training(request)
-    if args.json and os.environ.get("RANK", "0") == "0":  # every rank returns a summary; rank 0's is the run's
-        import json
+    if os.environ.get("RANK", "0") == "0":  # every rank returns a summary; rank 0's is the run's
+        from slotvla.run_record import write_run_summary
 
-        text = json.dumps(summary)
-        if args.json == "-":
-            print(text)
-        else:
-            with open(args.json, "w") as f:
-                f.write(text + "\n")
+        write_run_summary(args.json, summary, did_work=True)
         sys.stderr.flush()
     return 0
 
