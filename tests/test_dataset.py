@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -124,7 +125,7 @@ def test_several_roots_add_their_episodes_and_keep_the_first_roots_split(root, t
     # demo_0 of each root is its own episode (stage 1 groups windows by this key)
     assert {"suite_a/task_one/demo_0", f"{noisy.name}:suite_a/task_one/demo_0"} <= keys
     listed = LiberoPlusWindows([root, noisy], window=4, split="train", val_fraction=0.4)
-    first = {(e.path, e.key) for e in listed.episodes if e.path.startswith(str(root))}
+    first = {(e.path, e.key) for e in listed.episodes if Path(e.path).is_relative_to(root)}
     assert first == {(e.path, e.key) for e in alone.episodes}  # adding a root moves none of the first's
 
 

@@ -19,6 +19,8 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from slotvla_client._proto import policy_pb2 as pb
 from slotvla_client._proto import policy_pb2_grpc as pb_grpc
 
+from slotvla.cores import usable_cores
+
 from .batcher import DynamicBatcher
 from .interceptors import BearerTokenInterceptor, RequestDecodingInterceptor
 from .metrics import ServerMetrics
@@ -26,7 +28,7 @@ from .reflection import enable_reflection
 from .service import PolicyServicer, model_info
 from .sessions import SessionStore
 from .settings import ServerSettings
-from .torch_threads import ThreadPlan, measure_thread_plan, usable_cores, zero_input_step
+from .torch_threads import ThreadPlan, measure_thread_plan, zero_input_step
 
 log = logging.getLogger("slotvla_server")
 

@@ -43,8 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from slotvla.cores import affinity as _affinity
-from slotvla.cores import usable_cores
+from slotvla.cores import affinity, usable_cores
 
 
 def prefer_passive_openmp() -> None:
@@ -87,7 +86,7 @@ class OtherLoad:
         clock: Callable[[], float] = time.monotonic,
         own_cpu_s: Callable[[], float] = time.process_time,
     ):
-        self.cpus = cpus if cpus is not None else _affinity()
+        self.cpus = cpus if cpus is not None else affinity()
         self.interval_s = interval_s
         self.stat = stat
         self._clock, self._own_cpu_s = clock, own_cpu_s
@@ -128,7 +127,7 @@ class OtherLoad:
 def load_of_others(cores: int) -> OtherLoad | None:
     """An `OtherLoad` over this process's CPUs, or None where the CPUs are not this process's to count:
     a CPU quota (`docker --cpus`) below the affinity mask means the host's other tenants share them."""
-    cpus = _affinity()
+    cpus = affinity()
     if cores < len(cpus) or not PROC_STAT.is_file():
         return None
     return OtherLoad(cpus)
