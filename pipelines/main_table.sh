@@ -43,7 +43,7 @@ export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl} L
 slots_of() { case $1 in libero_goal) echo 16 ;; *) echo 24 ;; esac; }
 max_tries_of() { case $1 in libero_goal) echo 90 ;; *) echo 75 ;; esac; }  # libero_goal task 2: 70% expert
 
-source pipelines/lib/checkpoints.sh  # finished, finished_on
+source pipelines/lib/checkpoints.sh  # finished_on
 
 data() {
   # The data stays in DATA; what it cost and its statistics go to RUNS, to be committed with the models.

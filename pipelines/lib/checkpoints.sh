@@ -3,12 +3,9 @@
 
 RECORD="python3 pipelines/lib/training_record.py"
 
-# Has the last run of stage $2 in checkpoint $1 reached its planned steps?
-finished() { $RECORD finished "$1" "$2"; }
-
-# As `finished`, and a finished run must have read the data $3 (`slotvla train --data`): a checkpoint
-# trained on other data (the clean demos alone, before the noisy ones were added) stops the pipeline
-# with what to do, instead of being skipped into a table it does not belong to.
+# Has the last run of stage $2 in checkpoint $1 reached its planned steps, on the data $3 (`slotvla train
+# --data`)? A checkpoint trained on other data (the clean demos alone, before the noisy ones were added)
+# stops the pipeline with what to do, instead of being skipped into a table it does not belong to.
 finished_on() {
   local rc=0
   $RECORD finished-on "$1" "$2" "$3" || rc=$?

@@ -1,7 +1,7 @@
 """What a checkpoint folder's training.json says, for the pipelines' bash (run, not imported).
 
-    python3 pipelines/lib/training_record.py finished CKPT STAGE           exit 0: its last stage run finished
-    python3 pipelines/lib/training_record.py finished-on CKPT STAGE DATA   as finished; exit 3: finished on other --data
+    python3 pipelines/lib/training_record.py finished-on CKPT STAGE DATA   exit 0: its last stage run finished on
+                                                                           --data DATA; 3: finished on other data
     python3 pipelines/lib/training_record.py data CKPT STAGE               print the last finished run's --data
     python3 pipelines/lib/training_record.py budget CKPT STAGE             print its steps batch window lr and
                                                                            stage-1 objective flags (0 where absent)
@@ -32,11 +32,11 @@ def last_finished(ckpt: str, stage: int, why: str) -> dict:
 
 def main(argv: list[str]) -> int:
     what, ckpt, stage = argv[0], argv[1], int(argv[2])
-    if what in ("finished", "finished-on"):
+    if what == "finished-on":
         runs = stage_runs(ckpt, stage)
         if not (runs and runs[-1].get("finished")):
             return 1
-        if what == "finished-on" and runs[-1].get("data") != argv[3]:
+        if runs[-1].get("data") != argv[3]:
             print(f"{ckpt} was trained on --data {runs[-1].get('data')}, this pipeline trains on --data "
                   f"{argv[3]}: move the checkpoint away (git mv) to train it again, or give the pipeline "
                   "the data it read (NOISY_PER_TASK, S1_DATA)",
@@ -53,7 +53,7 @@ def main(argv: list[str]) -> int:
         print(r["steps"], r["batch_size"], r["window"], r["lr"],
               *(o.get(k, 0.0) for k in ("relevance_rank", "match_objectness", "match_relevance")))
         return 0
-    sys.exit(f"training_record.py: unknown query {what!r}; expected finished, finished-on, data or budget")
+    sys.exit(f"training_record.py: unknown query {what!r}; expected finished-on, data or budget")
 
 
 if __name__ == "__main__":
