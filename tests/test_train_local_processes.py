@@ -134,3 +134,12 @@ def test_the_train_command_splits_stage2_over_the_cores_and_stage1_when_asked(tm
     assert len(printed) == 1 and json.loads(printed[0])["world"] == 2  # one summary: rank 0's
     s2, _ = train("s2", "--stage", "2", "--init", str(tmp_path / "s1"))
     assert s2["world"] == processes_for("auto", 4, usable_cores()) and s2["finished"]
+
+
+def test_procs_on_a_gpu_is_refused_not_dropped(tmp_path):
+    from slotvla.cli import main
+
+    # GPUs train one process each, started by torchrun: --procs there would be silently ignored
+    with pytest.raises(SystemExit, match="--procs 2 splits a step over CPU processes; on cuda"):
+        main(["train", "--stage", "2", "--data", str(tmp_path), "--device", "cuda", "--procs", "2",
+              "--out", str(tmp_path / "out")])  # fmt: skip

@@ -163,17 +163,20 @@ def _split_over_cores(args: argparse.Namespace) -> None:
         # stage 1's tracking loss contrasts each slot with the other episodes' slots in its batch: a
         # share of the batch per process would see fewer of them, so auto keeps it in one process
         return
+    import torch
+
+    kind = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else torch.device(args.device).type
+    if kind != "cpu":  # GPUs: one process each, started by the user's torchrun
+        if args.procs != "auto":
+            raise SystemExit(f"slotvla train: --procs {args.procs} splits a step over CPU processes; on {kind}, "
+                             "start one process per GPU with torchrun instead")  # fmt: skip
+        return
     try:
         n = processes_for(args.procs, args.batch_size, usable_cores(), args.threads or 1)
     except ValueError as exc:
         raise SystemExit(f"slotvla train: {exc}") from None
     if n == 1:
         return
-    import torch
-
-    kind = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else torch.device(args.device).type
-    if kind != "cpu":
-        return  # GPUs: one process each, started by the user's torchrun
     print(f"slotvla train: {n} processes on {usable_cores()} cores, a batch of {args.batch_size // n} each "
           f"(--procs 1 for one process)", file=sys.stderr)  # fmt: skip
     relaunch(n, getattr(args, "_argv", sys.argv[1:]))
