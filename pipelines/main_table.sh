@@ -113,8 +113,11 @@ train() {
 evaluate() {
   for suite in $SUITES; do
     for variant in orc oc dense; do
-      python3 -m slotvla_eval.main_job --checkpoint "$RUNS/$suite/$variant" --suite "$suite" --trials "$TRIALS" \
-        --workers "$WORKERS" --out "$RUNS/$suite/eval-$variant"
+      local run=(python3 -m slotvla_eval.main_job --checkpoint "$RUNS/$suite/$variant" --suite "$suite" --trials "$TRIALS" \
+                 --workers "$WORKERS" --out "$RUNS/$suite/eval-$variant")
+      "${run[@]}"
+      # the checkpoint's card gets the command, its table and its cost
+      python3 pipelines/lib/card_evaluation.py "$RUNS/$suite/$variant" "$RUNS/$suite/eval-$variant" "${run[*]}"
     done
   done
 }

@@ -42,6 +42,7 @@ def _calls(script: Path, prefix: str) -> list[tuple[str, list[str]]]:
     calls = []
     for line in lines:
         for segment in re.split(r"\|\||&&|;", line):  # a command starts a line or follows || && ;
+            segment = re.sub(r"^\s*(local\s+)?\w+=\(", "", segment)  # or an array's words: run=(python3 ...)
             if not segment.strip().startswith(prefix):
                 continue
             rest = segment.strip()[len(prefix):]
@@ -200,3 +201,34 @@ def test_the_main_tables_stage_1_reads_the_clean_demos_alone(tmp_path):
     (runs / "libero_object" / "s1" / "training.json").write_text(json.dumps(s1))
     done = _main_table("train", runs, data)
     assert done.returncode == 3 and "move the checkpoint away" in done.stderr  # not skipped into the table
+
+
+def test_a_checkpoints_card_gets_its_own_evaluation_and_refuses_another(tmp_path):
+    from slotvla.checkpoint import file_digest
+    from slotvla.train.card import EVAL_MARKER
+
+    ckpt, run = tmp_path / "orc", tmp_path / "eval-orc"
+    ckpt.mkdir()
+    run.mkdir()
+    (ckpt / "model.safetensors").write_bytes(b"weights")
+    (ckpt / "README.md").write_text(f"# card\n\n{EVAL_MARKER}\n\n## Evaluation\n\nNot evaluated yet.\n")
+    summary = _ablation_run("orc-main", successes=3, gmacs=0.1)
+    summary["policy"]["checkpoint_digest"] = file_digest(ckpt / "model.safetensors")
+    (run / "summary.json").write_text(json.dumps(summary))
+
+    def card_evaluation() -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "pipelines/lib/card_evaluation.py", str(ckpt), str(run),
+                               "python3 -m slotvla_eval.main_job --trials 4"], capture_output=True, text=True,
+                              cwd=ROOT, timeout=120)  # fmt: skip
+
+    assert card_evaluation().returncode == 0
+    card = (ckpt / "README.md").read_text()
+    assert card.startswith(f"# card\n\n{EVAL_MARKER}") and "Not evaluated yet" not in card
+    assert "python3 -m slotvla_eval.main_job --trials 4" in card and "| **Average** | 0.38 |" in card
+    assert card.count("## Evaluation") == 1  # written again, not appended
+    assert card_evaluation().returncode == 0 and (ckpt / "README.md").read_text() == card
+
+    (ckpt / "model.safetensors").write_bytes(b"retrained")  # the folder now holds other weights
+    other = card_evaluation()
+    assert other.returncode != 0 and "evaluate it again" in other.stderr
+    assert (ckpt / "README.md").read_text() == card
