@@ -4,6 +4,7 @@ error where there is none. The full job (a LIBERO evaluation) runs with `-m sim`
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -40,3 +41,20 @@ def test_the_main_job_serves_evaluates_and_names_the_checkpoint_in_its_summary(t
     assert summary["policy"]["label"].startswith("slotvla-orc-tiny (sha256:")
     assert "127.0.0.1" not in (out / "summary.md").read_text()
     assert "torch intra-op threads: 1" in (out / "server.log").read_text()  # the server's log, kept beside
+    server_cpu = json.loads((out / "server_cpu.json").read_text())  # what the server cost, beside the summary's
+    assert server_cpu["invocations"] == 1 and server_cpu["cpu_s"] > 0
+
+
+def test_each_run_adds_its_servers_cpu_to_the_record(tmp_path):
+    from slotvla_eval.main_job import record_server_cpu
+
+    path = tmp_path / "server_cpu.json"
+    record_server_cpu(path, os.getpid())  # a live process stands in for the server
+    first = json.loads(path.read_text())
+    sum(i * i for i in range(200_000))  # some CPU time between the two runs
+    record_server_cpu(path, os.getpid())  # a resumed evaluation: its run is added
+    second = json.loads(path.read_text())
+    assert first["invocations"] == 1 and second["invocations"] == 2
+    assert first["cpu_s"] > 0 and second["cpu_s"] > 2 * first["cpu_s"] - 0.1
+    record_server_cpu(path, 2**22 + 12345)  # gone (or never was): nothing to add
+    assert json.loads(path.read_text()) == second

@@ -9,12 +9,14 @@
    health service says SERVING; its log goes to OUT/server.log;
 3. `slotvla eval --target` with local worker processes, which writes results under --out, its tables
    labelled with the checkpoint's folder name and digest;
-4. the server is stopped with SIGTERM (graceful drain) whatever happened.
+4. the server's CPU seconds are added to OUT/server_cpu.json (summary.json counts the evaluator's), and
+   it is stopped with SIGTERM (graceful drain) whatever happened.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -56,6 +58,25 @@ def checkpoint_label(checkpoint: Path, digest: str) -> str:
     return f"{checkpoint.resolve().name} ({short})"
 
 
+SERVER_CPU_FILE = "server_cpu.json"
+
+
+def record_server_cpu(path: Path, pid: int) -> None:
+    """Add the CPU seconds of the server `pid` served this run with to `path` ({"cpu_s", "invocations"}),
+    read while it still runs. summary.json's `overall.cpu_s` counts the evaluator and its workers, not
+    the policy server, which is part of what the evaluation costs; a resumed evaluation adds its run."""
+    from slotvla.cpu_time import pid_cpu_s
+
+    cpu_s = pid_cpu_s(pid)
+    if cpu_s is None:
+        return
+    record = json.loads(path.read_text()) if path.is_file() else {"cpu_s": 0.0, "invocations": 0}
+    record = {"cpu_s": round(record["cpu_s"] + cpu_s, 1), "invocations": record["invocations"] + 1}
+    tmp = path.with_name(f"{path.name}.tmp")
+    tmp.write_text(json.dumps(record) + "\n")
+    os.replace(tmp, path)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", help=f"serve this checkpoint folder (default: ./{DEFAULT_CHECKPOINT})")
@@ -92,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.video:
                 cmd.append("--video")
             code = subprocess.run(cmd).returncode
+            record_server_cpu(out / SERVER_CPU_FILE, server.pid)
     except ServerStartError as exc:
         print(f"main job: {exc}", file=sys.stderr)
         return 1
