@@ -30,10 +30,12 @@ def section(eval_dir: Path, command: str, summary: dict) -> str:
     state = "the whole evaluation" if summary.get("complete") else f"part-done: {done}"
     cost = []
     if overall.get("cpu_s") is not None:
+        server = eval_dir / "server_cpu.json"  # written by slotvla_eval.main_job
+        server_s = json.loads(server.read_text())["cpu_s"] if server.is_file() else None
+        served = "" if server_s is None else f" and {server_s / 3600:.2f} for the policy server (`server_cpu.json`)"
         cost = [
-            f"What it cost: {overall['cpu_s'] / 3600:.2f} CPU hours for {overall['env_steps']:,} env steps (the "
-            "evaluator and its workers, `overall.cpu_s` of the evaluation's summary.json; the policy server's own "
-            "CPU time is not in it).",
+            f"What it cost: {overall['cpu_s'] / 3600:.2f} CPU hours for the evaluator and its workers "
+            f"(`overall.cpu_s` of summary.json){served}, over {overall['env_steps']:,} env steps.",
             "",
         ]
     return "\n".join([
