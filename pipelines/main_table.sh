@@ -4,7 +4,7 @@
 # docs/data.md#noise-injection), their LIBERO+ annotations, one stage 1 shared by ORC and OC,
 # ORC / OC / dense with one stage-2 budget, each served and evaluated with 20 trials per task.
 #
-#   bash pipelines/main_table.sh [data|train|eval|table|all]     (default: all)
+#   bash pipelines/main_table.sh [data|train|eval|table|cost|all]     (default: all)
 #
 # Every step resumes where it stopped and finished steps are skipped, so the script may be killed at
 # any point (`timeout 2h bash pipelines/main_table.sh`, SIGTERM, a reboot) and run again to continue.
@@ -128,11 +128,18 @@ table() {
   slotvla eval-table --layout main "${runs[@]}"
 }
 
+# CPU hours of every step with a committed record, per suite (pipelines/lib/cost.py says from what).
+cost() {
+  # shellcheck disable=SC2086  # SUITES is a list of words
+  python3 pipelines/lib/cost.py "$RUNS" $SUITES
+}
+
 case $WHAT in
   data) data ;;
   train) train ;;
   eval) evaluate ;;
   table) table ;;
-  all) data; train; evaluate; table ;;  # not &&: that would turn set -e off inside the steps
-  *) echo "usage: $0 [data|train|eval|table|all], got '$WHAT'" >&2; exit 2 ;;
+  cost) cost ;;
+  all) data; train; evaluate; table; cost ;;  # not &&: that would turn set -e off inside the steps
+  *) echo "usage: $0 [data|train|eval|table|cost|all], got '$WHAT'" >&2; exit 2 ;;
 esac

@@ -232,3 +232,23 @@ def test_a_checkpoints_card_gets_its_own_evaluation_and_refuses_another(tmp_path
     other = card_evaluation()
     assert other.returncode != 0 and "evaluate it again" in other.stderr
     assert (ckpt / "README.md").read_text() == card
+
+
+def test_the_main_tables_cost_adds_up_the_cpu_time_of_every_record(tmp_path):
+    runs = tmp_path / "runs"
+    suite = runs / "libero_object"
+    (suite / "orc").mkdir(parents=True)
+    (suite / "eval-orc").mkdir()
+    (suite / "annotate.json").write_text(json.dumps({"recorded_cpu_s": 3600.0}))
+    s1_copy = {"stage": 1, "cpu_s": 99999.0, "finished": True}  # stage 1's record, copied into the stage-2 card
+    (suite / "orc" / "training.json").write_text(json.dumps(
+        {"runs": [s1_copy, {"stage": 2, "cpu_s": 1800.0, "finished": False}]}))  # fmt: skip
+    summary = {"overall": {"cpu_s": 5400.0, "episodes": 100}, "planned_episodes": 200}
+    (suite / "eval-orc" / "summary.json").write_text(json.dumps(summary))
+    (suite / "eval-orc" / "server_cpu.json").write_text(json.dumps({"cpu_s": 1800.0, "invocations": 2}))
+    done = _main_table("cost", runs, tmp_path / "data")
+    assert done.returncode == 0, done.stderr
+    assert "| libero_object | annotation | 1.00 |" in done.stdout
+    assert "| libero_object | ORC stage 2 | 0.50 |" in done.stdout and "(part-done)" in done.stdout
+    assert "| libero_object | ORC evaluation | 2.00 |" in done.stdout and "100 of 200 episodes" in done.stdout
+    assert "Total: 3.50 CPU hours." in done.stdout  # stage 1's copied record is not counted again
