@@ -141,26 +141,9 @@ table() {
   slotvla eval-table --layout ablations $(runs)
 }
 
-# Hours of each step that made the ablations: training wall time (one torch thread per run) from each
-# checkpoint's training.json, evaluation wall time (WORKERS simulator processes + a one-thread server)
-# from each summary.json.
+# CPU hours of each training and evaluation of the ablations (pipelines/lib/cost.py says from what).
 cost() {
-  python3 - "$ABL" <<'PY'
-import json, sys
-from pathlib import Path
-abl, total = Path(sys.argv[1]), 0.0
-for ckpt in sorted(p for p in abl.iterdir() if (p / "training.json").is_file()):
-    runs = json.loads((ckpt / "training.json").read_text())["runs"]
-    own = [r for r in runs if Path(r["out"]).resolve() == ckpt.resolve()]  # not the copied stage-1 records
-    hours = sum(r["wall_s"] for r in own[-1:]) / 3600  # its last record holds the chunks' summed wall time
-    total += hours
-    print(f"train {ckpt.name}: {hours:.2f} h")
-for run in sorted(p for p in abl.iterdir() if (p / "summary.json").is_file()):
-    hours = json.loads((run / "summary.json").read_text())["overall"]["eval_s"] / 3600
-    total += hours
-    print(f"eval {run.name}: {hours:.2f} h")
-print(f"total: {total:.2f} h of wall time")
-PY
+  python3 pipelines/lib/cost.py "$(dirname "$ABL")" "$(basename "$ABL")"
 }
 
 case $WHAT in

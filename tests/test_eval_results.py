@@ -270,9 +270,9 @@ _ABLATED = {
 
 
 def _ablation_run(name, successes: int, gmacs: float, slots=None, kept=None, flt=None, carry=None, facts=True,
-                  n_tasks=2, trials=4, eval_s=10.0):
+                  n_tasks=2, trials=4, eval_s=10.0, cpu_s=None):
     """A served run's summary of `n_tasks` tasks (a, b, ...) x `trials` trials, its first `successes`
-    episodes won (task a first), evaluated in `eval_s` seconds."""
+    episodes won (task a first), evaluated in `eval_s` seconds (`cpu_s` CPU seconds, if given)."""
     variant, s0, f0, k0, c0 = _ABLATED[name]
     slots, kept = slots or s0, kept or k0
     flt, carry = f0 if flt is None else flt, c0 if carry is None else carry
@@ -288,7 +288,7 @@ def _ablation_run(name, successes: int, gmacs: float, slots=None, kept=None, flt
         policy |= {"slots": slots, "object_tokens": objects, "relation_tokens": relations, "slot_filter": flt,
                    "slot_carryover": carry}
     tasks = [{"task_num": n + 1, "task": t, "instruction": f"do {t}"} for n, t in enumerate(names)]
-    return build_summary("libero_goal", tasks, recs, [{"eval_s": eval_s, "env_steps": 230}], policy,
+    return build_summary("libero_goal", tasks, recs, [{"eval_s": eval_s, "env_steps": 230, "cpu_s": cpu_s}], policy,
                          planned=len(keys))
 
 

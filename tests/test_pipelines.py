@@ -102,7 +102,7 @@ def _lay_out(runs: Path, **kw) -> dict[str, Path]:
 
 
 def test_the_ablation_pipeline_tables_and_costs_the_folders_it_evaluates_into(tmp_path):
-    folders = _lay_out(tmp_path, eval_s=1800.0)
+    folders = _lay_out(tmp_path, cpu_s=1800.0)
     done = _pipeline("table", tmp_path)
     assert done.returncode == 0, done.stderr
     assert done.stdout.count("## ") == 3 and "| ORC 8 tokens (ours) |" in done.stdout
@@ -110,7 +110,8 @@ def test_the_ablation_pipeline_tables_and_costs_the_folders_it_evaluates_into(tm
         assert f"({folder})" in done.stdout  # every run is in a footer, by its folder
     cost = _pipeline("cost", tmp_path)
     assert cost.returncode == 0, cost.stderr
-    assert "eval eval-orc-kept8: 0.50 h" in cost.stdout and "total: 3.00 h" in cost.stdout  # six ablation runs
+    assert "| ablations | evaluate (eval-orc-kept8) | 0.50 |" in cost.stdout
+    assert "Total: 3.00 CPU hours." in cost.stdout  # six ablation runs (the main ones are the main table's)
     (folders["orc-kept8"] / "summary.json").unlink()
     missing = _pipeline("table", tmp_path)
     assert missing.returncode == 2 and "eval-orc-kept8/summary.json does not exist" in missing.stderr
@@ -249,6 +250,6 @@ def test_the_main_tables_cost_adds_up_the_cpu_time_of_every_record(tmp_path):
     done = _main_table("cost", runs, tmp_path / "data")
     assert done.returncode == 0, done.stderr
     assert "| libero_object | annotation | 1.00 |" in done.stdout
-    assert "| libero_object | ORC stage 2 | 0.50 |" in done.stdout and "(part-done)" in done.stdout
-    assert "| libero_object | ORC evaluation | 2.00 |" in done.stdout and "100 of 200 episodes" in done.stdout
+    assert "| libero_object | train orc (stage 2) | 0.50 |" in done.stdout and "part-done" in done.stdout
+    assert "| libero_object | evaluate (eval-orc) | 2.00 |" in done.stdout and "100 of 200 episodes" in done.stdout
     assert "Total: 3.50 CPU hours." in done.stdout  # stage 1's copied record is not counted again

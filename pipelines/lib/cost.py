@@ -1,9 +1,11 @@
 """What a pipeline's results cost in CPU hours, from the records its steps committed (run, not imported).
 
-    python3 pipelines/lib/cost.py RUNS SUITE [SUITE ...]
+    python3 pipelines/lib/cost.py ROOT FOLDER [FOLDER ...]
 
-Prints one markdown row per finished or part-done step of each suite and the totals. Every figure is
-CPU time, which a shared machine's neighbours do not inflate as they do wall time:
+Prints one markdown row per step with a record in each ROOT/FOLDER (a suite of the main table, or the
+ablations' folder): its data records, then each checkpoint folder in it with a training.json and each
+evaluation folder with a summary.json, and the totals. Every figure is CPU time, which a shared
+machine's neighbours do not inflate as they do wall time:
 
 - demos and annotation: `recorded_cpu_s` of the step's `--json` record (its workers, over every run
   that wrote the files);
@@ -21,20 +23,19 @@ from pathlib import Path
 
 DATA_RECORDS = [("demos", "demos.json"), ("annotation", "annotate.json"),
                 ("noisy demos", "demos_noise.json"), ("noisy annotation", "annotate_noise.json")]  # fmt: skip
-CHECKPOINTS = [("stage 1", "s1", 1), ("ORC stage 2", "orc", 2), ("OC stage 2", "oc", 2), ("dense", "dense", 2)]
-EVALUATIONS = [("ORC evaluation", "eval-orc"), ("OC evaluation", "eval-oc"), ("dense evaluation", "eval-dense")]
 
 
-def training_cpu_s(ckpt: Path, stage: int) -> tuple[float, bool] | None:
-    """(CPU seconds, finished) of the checkpoint's last run of `stage`, or None without one."""
+def training_cpu_s(ckpt: Path) -> tuple[int, float, bool] | None:
+    """(stage, CPU seconds, finished) of the checkpoint's own last run, or None without one. A stage-2
+    checkpoint's record starts with the stage-1 runs it was built on: its own stage is its last run's."""
     path = ckpt / "training.json"
     if not path.is_file():
         return None
     runs = json.loads(path.read_text())
-    runs = [r for r in (runs if isinstance(runs, list) else runs.get("runs", [])) if r.get("stage") == stage]
+    runs = runs if isinstance(runs, list) else runs.get("runs", [])
     if not runs or runs[-1].get("cpu_s") is None:
         return None
-    return float(runs[-1]["cpu_s"]), bool(runs[-1].get("finished"))
+    return int(runs[-1]["stage"]), float(runs[-1]["cpu_s"]), bool(runs[-1].get("finished"))
 
 
 def evaluation_cpu_s(run: Path) -> tuple[float, str] | None:
@@ -52,37 +53,38 @@ def evaluation_cpu_s(run: Path) -> tuple[float, str] | None:
     return cpu_s, what
 
 
-def rows(runs: Path, suite: str) -> list[tuple[str, float, str]]:
-    """(step, CPU seconds, what and where) of each step of `suite` with a record."""
+def rows(folder: Path) -> list[tuple[str, float, str]]:
+    """(step, CPU seconds, what and where) of each step in `folder` with a record."""
     out = []
     for step, name in DATA_RECORDS:
-        path = runs / suite / name
+        path = folder / name
         if path.is_file():
             out.append((step, float(json.loads(path.read_text())["recorded_cpu_s"]), f"`{path}`"))
-    for step, folder, stage in CHECKPOINTS:
-        found = training_cpu_s(runs / suite / folder, stage)
+    subfolders = sorted(p for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []
+    for ckpt in subfolders:
+        found = training_cpu_s(ckpt)
         if found is not None:
-            cpu_s, finished = found
-            out.append((step, cpu_s, f"`{runs / suite / folder}`" + ("" if finished else " (part-done)")))
-    for step, folder in EVALUATIONS:
-        found = evaluation_cpu_s(runs / suite / folder)
+            stage, cpu_s, finished = found
+            out.append((f"train {ckpt.name} (stage {stage})", cpu_s, f"`{ckpt}`" + ("" if finished else ", part-done")))
+    for run in subfolders:
+        found = evaluation_cpu_s(run)
         if found is not None:
-            out.append((step, found[0], f"`{runs / suite / folder}`, {found[1]}"))
+            out.append((f"evaluate ({run.name})", found[0], f"`{run}`, {found[1]}"))
     return out
 
 
 def main(argv: list[str]) -> int:
-    runs, suites = Path(argv[0]), argv[1:]
-    print("| suite | step | CPU hours | record |")
+    root, folders = Path(argv[0]), argv[1:]
+    print("| folder | step | CPU hours | record |")
     print("|---|---|---|---|")
     total = 0.0
-    for suite in suites:
-        suite_rows = rows(runs, suite)
-        for step, cpu_s, where in suite_rows:
-            print(f"| {suite} | {step} | {cpu_s / 3600:.2f} | {where} |")
-        subtotal = sum(r[1] for r in suite_rows)
+    for name in folders:
+        folder_rows = rows(root / name)
+        for step, cpu_s, where in folder_rows:
+            print(f"| {name} | {step} | {cpu_s / 3600:.2f} | {where} |")
+        subtotal = sum(r[1] for r in folder_rows)
         total += subtotal
-        print(f"| {suite} | **all of the above** | **{subtotal / 3600:.2f}** | |")
+        print(f"| {name} | **all of the above** | **{subtotal / 3600:.2f}** | |")
     print(f"\nTotal: {total / 3600:.2f} CPU hours.")
     return 0
 
