@@ -130,6 +130,9 @@ def test_the_train_command_splits_stage2_over_the_cores_and_stage1_when_asked(tm
     assert s1["world"] == 1  # stage 1 stays in one process unless asked: its tracking loss spans the batch
     split, printed = train("s1_split", "--stage", "1", "--slots", "4", "--procs", "2")
     assert split["world"] == 2 and split["batch_size"] == 4 and split["finished"]  # the step's batch, as asked
+    assert split["batch_per_process"] == 2
+    card = (tmp_path / "s1_split" / "README.md").read_text()
+    assert "batch 4 a step (2 in each of 2 processes)" in card
     assert split["cpu_s"] > 0 and "--procs 2" in split["command"]
     assert len(printed) == 1 and json.loads(printed[0])["world"] == 2  # one summary: rank 0's
     s2, _ = train("s2", "--stage", "2", "--init", str(tmp_path / "s1"))

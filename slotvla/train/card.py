@@ -43,6 +43,15 @@ def history_after(base: list[dict[str, Any]], record: dict[str, Any], continued:
     return [*kept, record]
 
 
+def _batch(run: dict) -> str:
+    """A run's batch in words: `batch_size` is the step's, over every process."""
+    world = run.get("world", 1)
+    if world == 1:
+        return f"batch {run['batch_size']}"
+    per = run.get("batch_per_process", run["batch_size"] // world)
+    return f"batch {run['batch_size']} a step ({per} in each of {world} processes)"
+
+
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
@@ -93,8 +102,7 @@ def render_card(cfg: dict[str, Any], runs: list[dict[str, Any]], previous_card: 
             f"- data: `{run['data']}` split `{run['split']}`: {run['windows']} windows of "
             f"{run['window']} frames from {run['episodes']} episodes",
             f"- command: `{run['command']}`",
-            f"- settings: batch {run['batch_size']} x {run['world']} process(es), lr {run['lr']}, "
-            f"device {run['device']}, seed {run['seed']}",
+            f"- settings: {_batch(run)}, lr {run['lr']}, device {run['device']}, seed {run['seed']}",
             f"- wall time {run['wall_s']:.0f} s{resumed}{_cpu_hours(run)}; "
             f"throughput {run['frames_per_s']:.1f} frames/s",
             f"- final losses (mean of the last 50 steps): {losses}",

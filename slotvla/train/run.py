@@ -278,7 +278,8 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "episodes": _episode_count(train_set),
             "command": req.command or "slotvla " + shlex.join(sys.argv[1:]),
             "init": req.init,
-            "batch_size": req.batch_size,
+            "batch_size": cfg.batch_size * runtime.world,  # the step's windows, over every process
+            "batch_per_process": cfg.batch_size,
             "lr": req.lr,
             "seed": req.seed,
             # what a later stage 1 must repeat to be trained the same way (pipelines/ablations.sh)
