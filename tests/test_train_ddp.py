@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 HERE = Path(__file__).resolve().parent
 
@@ -32,6 +33,9 @@ def test_two_process_ddp_keeps_ranks_identical(tmp_path):
     r1 = json.loads((tmp_path / "rank1.json").read_text())
     assert r0["world"] == r1["world"] == 2 and r0["end"] == r1["end"] == 3
     assert r0["head"] == r1["head"] and r0["sum"] == r1["sum"]  # gradients were all-reduced
+    assert r0["ranks_sum"] == r1["ranks_sum"] == 1.0 + 2.0  # a run's CPU seconds: every rank's
+    torch.manual_seed(11)
+    assert torch.tensor(r0["noise"] + r1["noise"]).equal(torch.randn(4, 3))  # the step's draw, split by rank
     log = (tmp_path / "loss_stage1.jsonl").read_text().splitlines()
     assert [json.loads(x)["step"] for x in log] == [1, 2, 3]  # rank 0 alone logs
     assert (tmp_path / "train_state_stage1" / "state.json").is_file()
