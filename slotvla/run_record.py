@@ -23,6 +23,11 @@ def write_run_summary(dest: str | None, summary: dict, did_work: bool) -> None:
     if not did_work and path.is_file():
         print(f"nothing new to record: {path} keeps the summary of the run that made this data", file=sys.stderr)
         return
-    tmp = path.with_name(f"{path.name}.tmp")  # whole or absent: the pipelines read its presence as "finished"
-    tmp.write_text(text + "\n")
+    write_whole(path, text + "\n")  # the pipelines read its presence as "finished"
+
+
+def write_whole(path: Path, text: str) -> None:
+    """Write `text` to `path` whole or not at all (a temporary file beside it, then renamed)."""
+    tmp = path.with_name(f"{path.name}.tmp")
+    tmp.write_text(text)
     os.replace(tmp, path)

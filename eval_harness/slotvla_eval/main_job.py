@@ -66,15 +66,14 @@ def record_server_cpu(path: Path, pid: int) -> None:
     read while it still runs. summary.json's `overall.cpu_s` counts the evaluator and its workers, not
     the policy server, which is part of what the evaluation costs; a resumed evaluation adds its run."""
     from slotvla.cpu_time import pid_cpu_s
+    from slotvla.run_record import write_whole
 
     cpu_s = pid_cpu_s(pid)
     if cpu_s is None:
         return
     record = json.loads(path.read_text()) if path.is_file() else {"cpu_s": 0.0, "invocations": 0}
     record = {"cpu_s": round(record["cpu_s"] + cpu_s, 1), "invocations": record["invocations"] + 1}
-    tmp = path.with_name(f"{path.name}.tmp")
-    tmp.write_text(json.dumps(record) + "\n")
-    os.replace(tmp, path)
+    write_whole(path, json.dumps(record) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
