@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 HELP = "replay LIBERO-layout demos into LIBERO+ files: RGB, depth, instance masks, boxes, relevance"
@@ -22,13 +21,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import multiprocessing as mp
-
     from tqdm import tqdm
 
-    from slotvla.cpu_time import children_cpu_s, cpu_hours
+    from slotvla.cpu_time import cpu_hours
     from slotvla.data.annotate import AnnotateJob, plus_path, recorded_cpu_s, run_job
-    from slotvla.data.pool_events import init_worker
+    from slotvla.data.pool_events import run_pool
     from slotvla.run_record import write_run_summary
 
     root = Path(args.demos)
@@ -39,30 +36,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"--demos {args.demos}: no */*_demo.hdf5 files found", file=sys.stderr)
         return 2
     jobs = [AnnotateJob(str(f), args.out, args.per_task, args.camera, args.image_size) for f in files]
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
     bar = tqdm(total=len(jobs) * args.per_task, desc="annotate", unit="demo", file=sys.stderr)
     frames = 0
-    start = time.perf_counter()
-    cpu0 = children_cpu_s()
-    with ctx.Pool(max(1, args.workers), initializer=init_worker, initargs=(queue,)) as pool:
-        pending = pool.map_async(run_job, jobs, chunksize=1)
-        while True:
-            while not queue.empty():
-                kind, name, value = queue.get()
-                if kind == "demo":
-                    frames += value
-                    bar.update(1)
-                bar.set_postfix_str(f"{frames} frames, {name[:30]}")
-            if pending.ready():
-                break
-            time.sleep(0.2)
-        results = pending.get()
-        pool.close()
-        pool.join()  # reaped workers count in RUSAGE_CHILDREN
+
+    def on_event(kind: str, name: str, value) -> None:
+        nonlocal frames
+        if kind == "demo":
+            frames += value
+            bar.update(1)
+        bar.set_postfix_str(f"{frames} frames, {name[:30]}")
+
+    pool = run_pool(run_job, jobs, args.workers, on_event)
     bar.close()
-    cpu = children_cpu_s() - cpu0
-    wall = time.perf_counter() - start
+    results, cpu, wall = pool.results, pool.cpu_s, pool.wall_s
     new_frames = sum(r["frames"] for r in results)
     files = [plus_path(args.out, r["suite"], r["task"]) for r in results]
     recorded = [recorded_cpu_s(f) for f in files if f.exists()]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-import time
 from pathlib import Path
 
 HELP = "scripted-expert demonstrations (LIBERO HDF5 layout), one worker per task, resumable"
@@ -53,15 +52,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import multiprocessing as mp
-
     from tqdm import tqdm
 
-    from slotvla.cpu_time import children_cpu_s, cpu_hours
+    from slotvla.cpu_time import cpu_hours
     from slotvla.data import demo_file
     from slotvla.data.action_noise import ActionNoise
     from slotvla.data.demos import DemoJob, run_job, success_table, write_table
-    from slotvla.data.pool_events import init_worker
+    from slotvla.data.pool_events import run_pool
     from slotvla.libero.env import SAMPLED_INIT_BASE, parse_task_list
     from slotvla.run_record import write_run_summary
 
@@ -82,34 +79,21 @@ def run(args: argparse.Namespace) -> int:
             for suite in args.suite
             for t in parse_task_list(suite, args.tasks)
         ]
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
     bar = tqdm(total=len(jobs) * args.per_task, desc="demos", unit="demo", file=sys.stderr)
     counted: dict[str, int] = {}
-    results = []
-    start = time.perf_counter()
-    cpu0 = children_cpu_s()
-    with ctx.Pool(max(1, args.workers), initializer=init_worker, initargs=(queue,)) as pool:
-        pending = pool.map_async(run_job, jobs, chunksize=1)
-        while True:
-            while not queue.empty():
-                kind, name, value = queue.get()
-                if kind == "try" and value:
-                    counted[name] = counted.get(name, 0) + 1
-                    bar.update(1)
-                elif kind in ("skip", "end"):  # a finished task frees the rest of its share
-                    bar.update(max(0, args.per_task - counted.get(name, 0)))
-                    counted[name] = args.per_task
-                bar.set_postfix_str(name[:40])
-            if pending.ready():
-                break
-            time.sleep(0.2)
-        results = pending.get()
-        pool.close()
-        pool.join()  # reaped workers count in RUSAGE_CHILDREN
+
+    def on_event(kind: str, name: str, value) -> None:
+        if kind == "try" and value:
+            counted[name] = counted.get(name, 0) + 1
+            bar.update(1)
+        elif kind in ("skip", "end"):  # a finished task frees the rest of its share
+            bar.update(max(0, args.per_task - counted.get(name, 0)))
+            counted[name] = args.per_task
+        bar.set_postfix_str(name[:40])
+
+    pool = run_pool(run_job, jobs, args.workers, on_event)
     bar.close()
-    cpu = children_cpu_s() - cpu0
-    wall = time.perf_counter() - start
+    results, cpu, wall = pool.results, pool.cpu_s, pool.wall_s
     rows = success_table(args.out, args.first)
     write_table(rows, Path(args.out) / "expert_success.json")
     new = sum(r["new_demos"] for r in results)
