@@ -101,7 +101,7 @@ train() {
   s1_roots=$(trained_data "$MAIN/s1" 1)  # the main table's stage-1 data (its clean demos)
   roots=$(trained_data "$MAIN/orc" 2)    # and its stage-2 data, noisy demos included
   local data=(--data "$roots" --suites "$SUITE")
-  finished_on "$ABL/s1-nocarry" 1 "$s1_roots" || slotvla train --stage 1 --data "$s1_roots" --suites "$SUITE" \
+  finished_on "$ABL/s1-nocarry" 1 "$s1_roots" "$s1_steps" "$s1_batch" "$s1_window" || slotvla train --stage 1 --data "$s1_roots" --suites "$SUITE" \
     --batch-size "$s1_batch" --window "$s1_window" \
     --variant orc --slots "$slots" --relation-queries "$queries" --kept-slots 4 --no-carryover \
     --steps "$s1_steps" --lr "$s1_lr" --relevance-rank "$s1_rank" --match-objectness "$s1_mobj" \
@@ -111,10 +111,10 @@ train() {
     [ "$ablation" = nocarry ] && init=$ABL/s1-nocarry
     local common=("${data[@]}" --batch-size "$s2_batch" --window "$s2_window" --init "$init" --steps "$s2_steps" --lr "$s2_lr")
     # shellcheck disable=SC2046  # flags_of prints zero to two words
-    finished_on "$ABL/orc-$ablation" 2 "$roots" || slotvla train --stage 2 "${common[@]}" $(flags_of "$ablation") \
+    finished_on "$ABL/orc-$ablation" 2 "$roots" "$s2_steps" "$s2_batch" "$s2_window" || slotvla train --stage 2 "${common[@]}" $(flags_of "$ablation") \
       --out "$ABL/orc-$ablation"
     # shellcheck disable=SC2046
-    finished_on "$ABL/oc-$ablation" 2 "$roots" || slotvla train --stage 2 "${common[@]}" --as-variant oc $(flags_of "$ablation") \
+    finished_on "$ABL/oc-$ablation" 2 "$roots" "$s2_steps" "$s2_batch" "$s2_window" || slotvla train --stage 2 "${common[@]}" --as-variant oc $(flags_of "$ablation") \
       --out "$ABL/oc-$ablation"
     card_note "$ABL/orc-$ablation" "$(stage1_note "$ablation")"
     card_note "$ABL/oc-$ablation" "$(stage1_note "$ablation")"

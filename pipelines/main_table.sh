@@ -96,16 +96,16 @@ train() {
     data_finished "$suite" || exit 4
     local n; n=$(slots_of "$suite")
     local common=(--data "$(training_data)" --suites "$suite" --batch-size "$BATCH" --window "$WINDOW")
-    finished_on "$RUNS/$suite/s1" 1 "$S1_DATA" || slotvla train --stage 1 --data "$S1_DATA" --suites "$suite" \
+    finished_on "$RUNS/$suite/s1" 1 "$S1_DATA" "$S1_STEPS" "$BATCH" "$WINDOW" || slotvla train --stage 1 --data "$S1_DATA" --suites "$suite" \
       --batch-size "$BATCH" --window "$WINDOW" --variant orc \
       --slots "$n" --relation-queries "$n" --kept-slots 4 --steps "$S1_STEPS" --lr 3e-4 \
       --match-objectness "$S1_MATCH_OBJECTNESS" --match-relevance "$S1_MATCH_RELEVANCE" --relevance-rank "$S1_RANK" \
       --out "$RUNS/$suite/s1"
-    finished_on "$RUNS/$suite/orc" 2 "$(training_data)" || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
+    finished_on "$RUNS/$suite/orc" 2 "$(training_data)" "$S2_STEPS" "$BATCH" "$WINDOW" || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
       --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/orc"
-    finished_on "$RUNS/$suite/oc" 2 "$(training_data)" || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
+    finished_on "$RUNS/$suite/oc" 2 "$(training_data)" "$S2_STEPS" "$BATCH" "$WINDOW" || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
       --as-variant oc --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/oc"
-    finished_on "$RUNS/$suite/dense" 2 "$(training_data)" || slotvla train --stage 2 "${common[@]}" --variant dense \
+    finished_on "$RUNS/$suite/dense" 2 "$(training_data)" "$S2_STEPS" "$BATCH" "$WINDOW" || slotvla train --stage 2 "${common[@]}" --variant dense \
       --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/dense"
   done
 }

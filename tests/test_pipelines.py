@@ -151,6 +151,26 @@ def test_a_checkpoint_trained_on_other_data_stops_the_pipeline_instead_of_being_
     assert finished_on("clean,noisy").stdout.strip() == "train"  # unfinished: trained (resumed)
 
 
+def test_a_checkpoint_trained_with_another_budget_stops_the_pipeline_instead_of_being_skipped(tmp_path):
+    ckpt = tmp_path / "oc"
+    ckpt.mkdir()
+    run = {"stage": 2, "finished": True, "data": "clean", "steps": 8000, "batch_size": 8, "window": 4}
+    (ckpt / "training.json").write_text(json.dumps({"runs": [run]}))
+
+    def finished_on(steps: int, batch: int, window: int) -> subprocess.CompletedProcess:
+        script = (f"set -euo pipefail; source pipelines/lib/checkpoints.sh; "
+                  f"finished_on {ckpt} 2 clean {steps} {batch} {window} || echo train")
+        return subprocess.run(["bash", "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=60)
+
+    same = finished_on(8000, 8, 4)
+    assert same.returncode == 0 and "train" not in same.stdout  # this budget: skipped
+    for budget in ((16000, 8, 4), (8000, 16, 4), (8000, 8, 2)):
+        other = finished_on(*budget)
+        assert other.returncode == 3 and "train" not in other.stdout, budget
+        assert "trained for 8000 steps of batch 8 x window 4" in other.stderr
+        assert f"trains stage 2 for {budget[0]} steps of batch {budget[1]} x window {budget[2]}" in other.stderr
+
+
 def _annotated(root: Path, demos: dict[str, bool], frames: int = 10) -> None:
     """A LIBERO+ file of one libero_object task with these demos (name -> written to the end)."""
     path = root / "libero_object" / "pick_up_the_box.hdf5"

@@ -4,11 +4,12 @@
 RECORD="python3 pipelines/lib/training_record.py"
 
 # Has the last run of stage $2 in checkpoint $1 reached its planned steps, on the data $3 (`slotvla train
-# --data`)? A checkpoint trained on other data (the clean demos alone, before the noisy ones were added)
-# stops the pipeline with what to do, instead of being skipped into a table it does not belong to.
+# --data`), and, where given, with the budget $4 steps of batch $5 x window $6? A checkpoint trained on
+# other data (the clean demos alone, before the noisy ones were added) or with another budget stops the
+# pipeline with what to do, instead of being skipped into a table it does not belong to.
 finished_on() {
   local rc=0
-  $RECORD finished-on "$1" "$2" "$3" || rc=$?
+  $RECORD finished-on "$@" || rc=$?
   if (( rc == 3 )); then exit 3; fi
   return "$rc"
 }

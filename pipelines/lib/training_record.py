@@ -1,7 +1,9 @@
 """What a checkpoint folder's training.json says, for the pipelines' bash (run, not imported).
 
-    python3 pipelines/lib/training_record.py finished-on CKPT STAGE DATA   exit 0: its last stage run finished on
-                                                                           --data DATA; 3: finished on other data
+    python3 pipelines/lib/training_record.py finished-on CKPT STAGE DATA [STEPS BATCH WINDOW]
+                                                                           exit 0: its last stage run finished on
+                                                                           --data DATA (with that budget); 3: finished
+                                                                           on other data or another budget
     python3 pipelines/lib/training_record.py data CKPT STAGE               print the last finished run's --data
     python3 pipelines/lib/training_record.py budget CKPT STAGE             print its steps batch window lr and
                                                                            stage-1 objective flags (0 where absent)
@@ -36,12 +38,25 @@ def main(argv: list[str]) -> int:
         runs = stage_runs(ckpt, stage)
         if not (runs and runs[-1].get("finished")):
             return 1
-        if runs[-1].get("data") != argv[3]:
-            print(f"{ckpt} was trained on --data {runs[-1].get('data')}, this pipeline trains on --data "
+        last = runs[-1]
+        if last.get("data") != argv[3]:
+            print(f"{ckpt} was trained on --data {last.get('data')}, this pipeline trains on --data "
                   f"{argv[3]}: move the checkpoint away (git mv) to train it again, or give the pipeline "
                   "the data it read (NOISY_PER_TASK, S1_DATA)",
                   file=sys.stderr)
             return 3
+        # a run of another budget would sit in a table whose variants share one (and a longer --steps
+        # on a finished folder resumes it under another LR schedule, not a run of that budget)
+        if len(argv) > 4:
+            want = [int(v) for v in argv[4:7]]
+            had = [last.get(k) for k in ("steps", "batch_size", "window")]
+            if had != want:
+                print(f"{ckpt} was trained for {had[0]} steps of batch {had[1]} x window {had[2]}, this "
+                      f"pipeline trains stage {stage} for {want[0]} steps of batch {want[1]} x window {want[2]}: "
+                      "move the checkpoint away (git mv) to train it again, or give the pipeline its budget "
+                      "(S1_STEPS, S2_STEPS, BATCH, WINDOW)",
+                      file=sys.stderr)
+                return 3
         return 0
     if what == "data":
         print(last_finished(ckpt, stage, "no training data to take from it")["data"])
