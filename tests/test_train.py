@@ -177,7 +177,7 @@ def test_a_killed_run_resumes_with_the_same_steps_and_optimizer_state(tmp_path):
 def test_resume_refuses_a_different_setup(tmp_path):
     model = _model()
     _stage1(model, tmp_path, steps=1)
-    cfg = TrainConfig(stage=1, steps=2, batch_size=2, save_every=50)
+    cfg = TrainConfig(stage=1, steps=1, batch_size=2, warmup_steps=1, save_every=50)
     other = _model()
     with pytest.raises(ValueError, match="window"):
         fit(
@@ -192,6 +192,20 @@ def test_resume_refuses_a_different_setup(tmp_path):
             3,
             extra_state={"window": 5},
         )
+
+
+def test_resume_refuses_another_budget(tmp_path):
+    def run(**change):
+        budget = {"steps": 2, "batch_size": 2, "lr": 1e-3, "warmup_steps": 1} | change
+        other = _model()
+        cfg = TrainConfig(stage=1, save_every=50, **budget)
+        return fit(other, Stage1Objective(), stage1_parameters(other), _data(), collate, cfg, tmp_path, CPU, 3)
+
+    assert run().end_step == 2
+    assert run().start_step == 2  # the same budget: the finished run, resumed as a no-op
+    for change in ({"steps": 4}, {"batch_size": 4}, {"lr": 5e-4}, {"warmup_steps": 2}):
+        with pytest.raises(ValueError, match=r"saved with budget=.*resume with the same command"):
+            run(**change)
 
 
 def test_sampler_batches_depend_only_on_seed_step_and_rank():

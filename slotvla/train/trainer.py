@@ -159,12 +159,18 @@ def fit(
         p.requires_grad_(id(p) in train_ids)
     optimizer = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
     state_dir = out / f"train_state_stage{cfg.stage}"
+    # what sets the LR schedule and the step's draw: a resume under another one would not be a run of
+    # either budget (a longer --steps on a finished folder would restart the cosine part-way)
+    budget = {"steps": cfg.steps, "batch_size": cfg.batch_size * runtime.world, "lr": cfg.lr,
+              "warmup_steps": cfg.warmup_steps, "min_lr_ratio": cfg.min_lr_ratio}
     # through JSON once, so that tuples compare equal to the lists a saved state gives back
-    extra = json.loads(json.dumps({"stage": cfg.stage, **(extra_state or {})}))
+    extra = json.loads(json.dumps({"stage": cfg.stage, "budget": budget, **(extra_state or {})}))
     start = 0
     if find_train_state(state_dir) is not None:
         loaded = load_train_state(state_dir, model, optimizer, device)
         for key, value in extra.items():
+            if key == "budget" and key not in loaded.extra:
+                continue  # a state saved before states kept their budget
             if loaded.extra.get(key) != value:
                 raise ValueError(
                     f"{state_dir} was saved with {key}={loaded.extra.get(key)!r}, this run has {value!r}; "
