@@ -157,7 +157,7 @@ def test_a_checkpoint_trained_with_another_budget_stops_the_pipeline_instead_of_
     run = {"stage": 2, "finished": True, "data": "clean", "steps": 8000, "batch_size": 8, "window": 4}
     (ckpt / "training.json").write_text(json.dumps({"runs": [run]}))
 
-    def finished_on(steps: int, batch: int, window: int) -> subprocess.CompletedProcess:
+    def finished_on(steps: int | str, batch: int, window: int) -> subprocess.CompletedProcess:
         script = (f"set -euo pipefail; source pipelines/lib/checkpoints.sh; "
                   f"finished_on {ckpt} 2 clean {steps} {batch} {window} || echo train")
         return subprocess.run(["bash", "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=60)
@@ -169,6 +169,9 @@ def test_a_checkpoint_trained_with_another_budget_stops_the_pipeline_instead_of_
         assert other.returncode == 3 and "train" not in other.stdout, budget
         assert "trained for 8000 steps of batch 8 x window 4" in other.stderr
         assert f"trains stage 2 for {budget[0]} steps of batch {budget[1]} x window {budget[2]}" in other.stderr
+    broken = finished_on("8k", 8, 4)  # a record query that fails stops the pipeline, it does not train
+    assert broken.returncode not in (0, 3) and "train" not in broken.stdout
+    assert "expected integers" in broken.stderr
 
 
 def _annotated(root: Path, demos: dict[str, bool], frames: int = 10) -> None:

@@ -10,8 +10,11 @@ RECORD="python3 pipelines/lib/training_record.py"
 finished_on() {
   local rc=0
   $RECORD finished-on "$@" || rc=$?
-  if (( rc == 3 )); then exit 3; fi
-  return "$rc"
+  case $rc in
+    0) return 0 ;;
+    10) return 1 ;;  # not finished: train it (a part-done run resumes)
+    *) exit "$rc" ;;  # 3: trained on other data or with another budget; else the record could not be read
+  esac
 }
 
 # The --data the last finished run of stage $2 in checkpoint $1 read (what a run built on it must read too).

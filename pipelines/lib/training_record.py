@@ -2,8 +2,9 @@
 
     python3 pipelines/lib/training_record.py finished-on CKPT STAGE DATA [STEPS BATCH WINDOW]
                                                                            exit 0: its last stage run finished on
-                                                                           --data DATA (with that budget); 3: finished
-                                                                           on other data or another budget
+                                                                           --data DATA (with that budget); 10: not
+                                                                           finished (train it); 3: finished on other
+                                                                           data or another budget; else an error
     python3 pipelines/lib/training_record.py data CKPT STAGE               print the last finished run's --data
     python3 pipelines/lib/training_record.py budget CKPT STAGE             print its steps batch window lr and
                                                                            stage-1 objective flags (0 where absent)
@@ -14,6 +15,9 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+
+# finished-on's "not finished": not 1, which is also what a crash (an unreadable record) exits with
+TO_TRAIN = 10
 
 
 def stage_runs(ckpt: str, stage: int) -> list[dict]:
@@ -35,9 +39,12 @@ def last_finished(ckpt: str, stage: int, why: str) -> dict:
 def main(argv: list[str]) -> int:
     what, ckpt, stage = argv[0], argv[1], int(argv[2])
     if what == "finished-on":
+        if len(argv) not in (4, 7):
+            sys.exit(f"training_record.py finished-on: {len(argv) - 1} arguments; expected CKPT STAGE DATA "
+                     "[STEPS BATCH WINDOW]")
         runs = stage_runs(ckpt, stage)
         if not (runs and runs[-1].get("finished")):
-            return 1
+            return TO_TRAIN
         last = runs[-1]
         if last.get("data") != argv[3]:
             print(f"{ckpt} was trained on --data {last.get('data')}, this pipeline trains on --data "
@@ -47,14 +54,18 @@ def main(argv: list[str]) -> int:
             return 3
         # a run of another budget would sit in a table whose variants share one (and a longer --steps
         # on a finished folder resumes it under another LR schedule, not a run of that budget)
-        if len(argv) > 4:
-            want = [int(v) for v in argv[4:7]]
+        if len(argv) == 7:
+            try:
+                want = [int(v) for v in argv[4:7]]
+            except ValueError:
+                sys.exit(f"training_record.py finished-on: STEPS BATCH WINDOW are {argv[4:7]}; expected integers")
             had = [last.get(k) for k in ("steps", "batch_size", "window")]
             if had != want:
                 print(f"{ckpt} was trained for {had[0]} steps of batch {had[1]} x window {had[2]}, this "
                       f"pipeline trains stage {stage} for {want[0]} steps of batch {want[1]} x window {want[2]}: "
                       "move the checkpoint away (git mv) to train it again, or give the pipeline its budget "
-                      "(S1_STEPS, S2_STEPS, BATCH, WINDOW)",
+                      "(main_table.sh: S1_STEPS, S2_STEPS, BATCH, WINDOW; ablations.sh takes the main "
+                      "checkpoints' budget)",
                       file=sys.stderr)
                 return 3
         return 0
