@@ -23,7 +23,9 @@ def test_every_event_reaches_the_parent_and_results_keep_the_jobs_order():
     run = run_pool(busy_job, [3, 1, 2], workers=2, on_event=lambda *e: events.append(e))
     assert run.results == [9, 1, 4]
     assert sorted(e for e in events if e[0] == "end") == [("end", "job1", 1), ("end", "job2", 2), ("end", "job3", 3)]
-    assert sorted(e for e in events if e[0] == "tick") == sorted(("tick", f"job{n}", i) for n in (3, 1, 2) for i in range(n))
-    # three jobs of 0.2 CPU s each, counted from the reaped workers, not from this process
-    assert run.cpu_s >= 0.55
+    ticks = sorted(("tick", f"job{n}", i) for n in (3, 1, 2) for i in range(n))
+    assert sorted(e for e in events if e[0] == "tick") == ticks
+    # three jobs of 0.2 CPU s each, counted once, from the reaped workers (their start-up took ~0.08 s
+    # each here); counted twice they would be 1.2 at least
+    assert 0.55 <= run.cpu_s < 1.2
     assert run.wall_s > 0

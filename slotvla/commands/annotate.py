@@ -46,9 +46,9 @@ def run(args: argparse.Namespace) -> int:
             bar.update(1)
         bar.set_postfix_str(f"{frames} frames, {name[:30]}")
 
-    pool = run_pool(run_job, jobs, args.workers, on_event)
+    ran = run_pool(run_job, jobs, args.workers, on_event)
     bar.close()
-    results, cpu, wall = pool.results, pool.cpu_s, pool.wall_s
+    results, cpu, wall = ran.results, ran.cpu_s, ran.wall_s
     new_frames = sum(r["frames"] for r in results)
     files = [plus_path(args.out, r["suite"], r["task"]) for r in results]
     recorded = [recorded_cpu_s(f) for f in files if f.exists()]

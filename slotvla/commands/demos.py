@@ -91,9 +91,9 @@ def run(args: argparse.Namespace) -> int:
             counted[name] = args.per_task
         bar.set_postfix_str(name[:40])
 
-    pool = run_pool(run_job, jobs, args.workers, on_event)
+    ran = run_pool(run_job, jobs, args.workers, on_event)
     bar.close()
-    results, cpu, wall = pool.results, pool.cpu_s, pool.wall_s
+    results, cpu, wall = ran.results, ran.cpu_s, ran.wall_s
     rows = success_table(args.out, args.first)
     write_table(rows, Path(args.out) / "expert_success.json")
     new = sum(r["new_demos"] for r in results)

@@ -7,6 +7,7 @@ bar, and the workers' CPU seconds (`slotvla.cpu_time`) are the job's cost.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -44,8 +45,6 @@ class PoolRun:
 def run_pool(fn: Callable, jobs: Sequence, workers: int, on_event: Callable[[str, str, object], None]) -> PoolRun:
     """Map `fn` (a module-level function, since workers are spawned) over `jobs`, one job at a time
     per worker, calling `on_event(kind, name, value)` in this process for each event a worker emits."""
-    import multiprocessing as mp
-
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
 
@@ -61,7 +60,8 @@ def run_pool(fn: Callable, jobs: Sequence, workers: int, on_event: Callable[[str
             drain()
             time.sleep(0.2)
         results = pending.get()
+        drain()  # what the last job emitted before it returned, before join: a full queue pipe blocks exit
         pool.close()
         pool.join()  # reaped workers count in RUSAGE_CHILDREN
-    drain()  # what the last job emitted before it returned
+    drain()
     return PoolRun(results, children_cpu_s() - cpu0, time.perf_counter() - start)
