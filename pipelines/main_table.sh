@@ -29,7 +29,8 @@ S1_STEPS=${S1_STEPS:-6000}             # stage 1 (shared by ORC and OC)
 # stage 1 reads the clean demos alone: on L-Object, with the noisy ones beside them its held-out kept
 # cover fell from 0.618 to 0.496 (docs/main_table.md#stage-1); stage 2 and dense read both
 S1_DATA=${S1_DATA:-$DATA/libero_plus}
-S2_STEPS=${S2_STEPS:-8000}             # stage 2 of ORC and OC, and dense's only stage: one budget in frames
+S2_STEPS=${S2_STEPS:-16000}            # stage 2 of ORC and OC, and dense's only stage: one budget in frames;
+# on L-Object 16,000 steps took the ORC from 0.57 to 0.62 (docs/main_table.md#stage-2-budget)
 # stage 1's objective beyond the paper's (docs/training.md): kept cover 0.25 -> 0.52 in its A/B
 S1_MATCH_OBJECTNESS=${S1_MATCH_OBJECTNESS:-1}
 S1_MATCH_RELEVANCE=${S1_MATCH_RELEVANCE:-2}
