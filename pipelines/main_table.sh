@@ -4,7 +4,10 @@
 # docs/data.md#noise-injection), their LIBERO+ annotations, one stage 1 shared by ORC and OC,
 # ORC / OC / dense with one stage-2 budget, each served and evaluated with 20 trials per task.
 #
-#   bash pipelines/main_table.sh [data|train|eval|table|cost|all]     (default: all)
+#   bash pipelines/main_table.sh [data|train|eval|table|cost|status|all]     (default: all)
+#
+# `status` runs nothing: per suite it says which data, checkpoints and evaluations are done and what
+# the next run of `data`, `train` or `eval` would do, from the committed records and the data on disk.
 #
 # Every step resumes where it stopped and finished steps are skipped, so the script may be killed at
 # any point (`timeout 2h bash pipelines/main_table.sh`, SIGTERM, a reboot) and run again to continue.
@@ -129,6 +132,50 @@ table() {
   slotvla eval-table --layout main "${runs[@]}"
 }
 
+# What is done and what is left, per suite: the data on disk against its committed records, each
+# checkpoint as `train` would judge it (finished_on), and each evaluation folder's episodes.
+status() {
+  local suite msg rc
+  for suite in $SUITES; do
+    echo "$suite:"
+    local roots=("libero_plus annotate.json clean")
+    (( NOISY_PER_TASK > 0 )) && roots+=("libero_plus_noise annotate_noise.json noisy")
+    for entry in "${roots[@]}"; do
+      read -r root record label <<< "$entry"
+      if msg=$(python3 pipelines/lib/annotation_record.py "$RUNS/$suite/$record" "$DATA/$root" 2>&1); then
+        echo "  $label data: done"
+      else
+        echo "  $label data: to make by 'data' ($msg)"
+      fi
+    done
+    local n stage data steps
+    for n in s1 orc oc dense; do
+      if [[ $n == s1 ]]; then stage=1 data=$S1_DATA steps=$S1_STEPS; else stage=2 data=$(training_data) steps=$S2_STEPS; fi
+      rc=0; msg=$($RECORD finished-on "$RUNS/$suite/$n" "$stage" "$data" "$steps" "$BATCH" "$WINDOW" 2>&1) || rc=$?
+      case $rc in
+        0) echo "  $n: trained" ;;
+        10) echo "  $n: to train by 'train'$([[ -d $RUNS/$suite/$n/train_state_stage$stage ]] && echo ', resuming its saved state')" ;;
+        *) echo "  $n: stops 'train': $msg" ;;
+      esac
+    done
+    for n in orc oc dense; do
+      echo "  eval-$n: $(python3 - "$RUNS/$suite/eval-$n/summary.json" "$TRIALS" <<'PY'
+import json, sys
+from pathlib import Path
+path, trials = Path(sys.argv[1]), int(sys.argv[2])
+if not path.is_file():
+    print("to evaluate by 'eval'")
+else:
+    s = json.loads(path.read_text())
+    o, planned = s["overall"], 10 * trials
+    state = "done" if o["episodes"] >= planned else "to finish by 'eval'"
+    print(f"{state}: {o['episodes']} of {planned} episodes, {o['errors']} errors, success {o['success_rate']:.3f}")
+PY
+)"
+    done
+  done
+}
+
 # CPU hours of every step with a committed record, per suite (pipelines/lib/cost.py says from what).
 cost() {
   # shellcheck disable=SC2086  # SUITES is a list of words
@@ -141,6 +188,7 @@ case $WHAT in
   eval) evaluate ;;
   table) table ;;
   cost) cost ;;
+  status) status ;;
   all) data; train; evaluate; table; cost ;;  # not &&: that would turn set -e off inside the steps
-  *) echo "usage: $0 [data|train|eval|table|cost|all], got '$WHAT'" >&2; exit 2 ;;
+  *) echo "usage: $0 [data|train|eval|table|cost|status|all], got '$WHAT'" >&2; exit 2 ;;
 esac

@@ -276,3 +276,35 @@ def test_the_main_tables_cost_adds_up_the_cpu_time_of_every_record(tmp_path):
     assert "| libero_object | train orc (stage 2) | 0.50 |" in done.stdout and "part-done" in done.stdout
     assert "| libero_object | evaluate (eval-orc) | 2.00 |" in done.stdout and "100 of 200 episodes" in done.stdout
     assert "Total: 3.50 CPU hours." in done.stdout  # stage 1's copied record is not counted again
+
+
+def test_the_main_tables_status_says_what_is_done_and_what_each_step_would_do_next(tmp_path):
+    runs, data = tmp_path / "runs", tmp_path / "data"
+    suite = runs / "libero_object"
+    for name in ("s1", "orc", "oc", "eval-orc"):
+        (suite / name).mkdir(parents=True)
+    _annotated(data / "libero_plus", {"demo_0": True, "demo_1": True})
+    _record(suite / "annotate.json", 20)  # the clean data is whole
+    _annotated(data / "libero_plus_noise", {"demo_0": True, "demo_1": False})
+    _record(suite / "annotate_noise.json", 20)  # the noisy data was cut short on this clone
+    budget = {"batch_size": 8, "window": 4, "finished": True}
+    s1 = {"stage": 1, "data": f"{data}/libero_plus", "steps": 6000, **budget}
+    both = f"{data}/libero_plus,{data}/libero_plus_noise"
+    (suite / "s1" / "training.json").write_text(json.dumps({"runs": [s1]}))
+    for name, steps in (("orc", 16000), ("oc", 8000)):  # the OC was trained for another budget
+        stage2 = {"stage": 2, "data": both, "steps": steps, **budget}
+        (suite / name / "training.json").write_text(json.dumps({"runs": [s1, stage2]}))
+    summary = {"overall": {"episodes": 120, "errors": 0, "success_rate": 0.5}}
+    (suite / "eval-orc" / "summary.json").write_text(json.dumps(summary))
+
+    done = _main_table("status", runs, data)
+    assert done.returncode == 0, done.stderr
+    lines = dict(line.strip().split(": ", 1) for line in done.stdout.splitlines() if ": " in line)
+    assert lines["clean data"] == "done"
+    noisy = lines["noisy data"]
+    assert noisy.startswith("to make by 'data'") and "holds 10 annotated frames of the 20" in noisy
+    assert lines["s1"] == "trained" and lines["orc"] == "trained"
+    assert lines["oc"].startswith("stops 'train'") and "8000 steps" in lines["oc"]  # another budget: not skipped
+    assert lines["dense"] == "to train by 'train'"
+    assert lines["eval-orc"] == "to finish by 'eval': 120 of 200 episodes, 0 errors, success 0.500"
+    assert lines["eval-oc"] == lines["eval-dense"] == "to evaluate by 'eval'"
