@@ -133,45 +133,40 @@ table() {
 }
 
 # What is done and what is left, per suite: the data on disk against its committed records, each
-# checkpoint as `train` would judge it (finished_on), and each evaluation folder's episodes.
+# checkpoint as `train` would judge it (finished_on; nothing trains before the data is made), and each
+# evaluation folder's episodes (pipelines/lib/eval_record.py; `eval` stops at a checkpoint not trained).
 status() {
-  local suite msg rc
+  local suite msg rc entry root record label data_done n stage data steps
   for suite in $SUITES; do
     echo "$suite:"
     local roots=("libero_plus annotate.json clean")
-    (( NOISY_PER_TASK > 0 )) && roots+=("libero_plus_noise annotate_noise.json noisy")
+    if (( NOISY_PER_TASK > 0 )); then roots+=("libero_plus_noise annotate_noise.json noisy"); fi
+    data_done=1
     for entry in "${roots[@]}"; do
       read -r root record label <<< "$entry"
       if msg=$(python3 pipelines/lib/annotation_record.py "$RUNS/$suite/$record" "$DATA/$root" 2>&1); then
         echo "  $label data: done"
       else
-        echo "  $label data: to make by 'data' ($msg)"
+        data_done=0
+        echo "  $label data: to make by 'data' (${msg##*$'\n'})"
       fi
     done
-    local n stage data steps
     for n in s1 orc oc dense; do
       if [[ $n == s1 ]]; then stage=1 data=$S1_DATA steps=$S1_STEPS; else stage=2 data=$(training_data) steps=$S2_STEPS; fi
       rc=0; msg=$($RECORD finished-on "$RUNS/$suite/$n" "$stage" "$data" "$steps" "$BATCH" "$WINDOW" 2>&1) || rc=$?
       case $rc in
         0) echo "  $n: trained" ;;
-        10) echo "  $n: to train by 'train'$([[ -d $RUNS/$suite/$n/train_state_stage$stage ]] && echo ', resuming its saved state')" ;;
-        *) echo "  $n: stops 'train': $msg" ;;
+        10) echo "  $n: to train by 'train'$( ((data_done)) || echo ' once the data is made')$(
+              [[ -d $RUNS/$suite/$n/train_state_stage$stage ]] && echo ', resuming its saved state')" ;;
+        *) echo "  $n: stops 'train': ${msg##*$'\n'}" ;;
       esac
     done
     for n in orc oc dense; do
-      echo "  eval-$n: $(python3 - "$RUNS/$suite/eval-$n/summary.json" "$TRIALS" <<'PY'
-import json, sys
-from pathlib import Path
-path, trials = Path(sys.argv[1]), int(sys.argv[2])
-if not path.is_file():
-    print("to evaluate by 'eval'")
-else:
-    s = json.loads(path.read_text())
-    o, planned = s["overall"], 10 * trials
-    state = "done" if o["episodes"] >= planned else "to finish by 'eval'"
-    print(f"{state}: {o['episodes']} of {planned} episodes, {o['errors']} errors, success {o['success_rate']:.3f}")
-PY
-)"
+      if [[ -f $RUNS/$suite/$n/model.safetensors ]]; then
+        echo "  eval-$n: $(python3 pipelines/lib/eval_record.py "$RUNS/$suite/eval-$n" "$TRIALS")"
+      else
+        echo "  eval-$n: to evaluate once $n is trained ('eval' stops at it)"
+      fi
     done
   done
 }

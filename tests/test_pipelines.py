@@ -278,10 +278,23 @@ def test_the_main_tables_cost_adds_up_the_cpu_time_of_every_record(tmp_path):
     assert "Total: 3.50 CPU hours." in done.stdout  # stage 1's copied record is not counted again
 
 
+def _status(runs: Path, data: Path) -> dict[str, str]:
+    """`main_table.sh status` -> {item: what it says}; it must exit 0 and leave every file as it was."""
+    before = sorted((p, p.stat().st_mtime_ns) for p in (runs.parent).rglob("*"))
+    done = _main_table("status", runs, data)
+    assert done.returncode == 0, done.stderr
+    assert sorted((p, p.stat().st_mtime_ns) for p in (runs.parent).rglob("*")) == before  # it runs nothing
+    return dict(line.strip().split(": ", 1) for line in done.stdout.splitlines() if ": " in line)
+
+
+def _episode(task: str, trial: int, success: bool, error: str | None = None, attempt: int = 0) -> str:
+    return json.dumps({"task": task, "trial": trial, "success": success, "error": error, "attempt": attempt}) + "\n"
+
+
 def test_the_main_tables_status_says_what_is_done_and_what_each_step_would_do_next(tmp_path):
     runs, data = tmp_path / "runs", tmp_path / "data"
     suite = runs / "libero_object"
-    for name in ("s1", "orc", "oc", "eval-orc"):
+    for name in ("s1", "orc", "oc", "dense", "eval-orc"):
         (suite / name).mkdir(parents=True)
     _annotated(data / "libero_plus", {"demo_0": True, "demo_1": True})
     _record(suite / "annotate.json", 20)  # the clean data is whole
@@ -294,17 +307,32 @@ def test_the_main_tables_status_says_what_is_done_and_what_each_step_would_do_ne
     for name, steps in (("orc", 16000), ("oc", 8000)):  # the OC was trained for another budget
         stage2 = {"stage": 2, "data": both, "steps": steps, **budget}
         (suite / name / "training.json").write_text(json.dumps({"runs": [s1, stage2]}))
-    summary = {"overall": {"episodes": 120, "errors": 0, "success_rate": 0.5}}
-    (suite / "eval-orc" / "summary.json").write_text(json.dumps(summary))
+        (suite / name / "model.safetensors").write_bytes(b"weights")
+    (suite / "dense" / "train_state_stage2").mkdir()  # a part-done dense run
+    (suite / "eval-orc" / "summary.json").write_text(json.dumps({"per_task": [{}, {}]}))  # 2 tasks planned
+    # task a: 20 trials, one a success; task b: 19 finished and one error with a retry left
+    log = [_episode("a", t, t == 0) for t in range(20)] + [_episode("b", t, False) for t in range(19)]
+    log.append(_episode("b", 19, False, error="env raised", attempt=0))
+    (suite / "eval-orc" / "episodes.jsonl").write_text("".join(log))
 
-    done = _main_table("status", runs, data)
-    assert done.returncode == 0, done.stderr
-    lines = dict(line.strip().split(": ", 1) for line in done.stdout.splitlines() if ": " in line)
+    lines = _status(runs, data)
     assert lines["clean data"] == "done"
     noisy = lines["noisy data"]
     assert noisy.startswith("to make by 'data'") and "holds 10 annotated frames of the 20" in noisy
     assert lines["s1"] == "trained" and lines["orc"] == "trained"
     assert lines["oc"].startswith("stops 'train'") and "8000 steps" in lines["oc"]  # another budget: not skipped
-    assert lines["dense"] == "to train by 'train'"
-    assert lines["eval-orc"] == "to finish by 'eval': 120 of 200 episodes, 0 errors, success 0.500"
-    assert lines["eval-oc"] == lines["eval-dense"] == "to evaluate by 'eval'"
+    # nothing trains before the data is made (train() checks the data first)
+    assert lines["dense"] == "to train by 'train' once the data is made, resuming its saved state"
+    # counted from episodes.jsonl as eval resumes it: the error with a retry left is still to run
+    assert lines["eval-orc"] == "to finish by 'eval': 39 of 40 episodes, 0 errors, success 0.026"
+    assert lines["eval-oc"] == "to evaluate by 'eval'"
+    assert lines["eval-dense"] == "to evaluate once dense is trained ('eval' stops at it)"
+
+    with h5py.File(data / "libero_plus_noise" / "libero_object" / "pick_up_the_box.hdf5", "a") as f:
+        f["data/demo_1"].attrs["complete"] = True  # the noisy data finished
+    (suite / "eval-orc" / "episodes.jsonl").write_text("".join(log[:-1]) + _episode("b", 19, False, "env raised", 1))
+    (suite / "oc" / "training.json").write_text("{not json")
+    lines = _status(runs, data)
+    assert lines["noisy data"] == "done" and lines["dense"] == "to train by 'train', resuming its saved state"
+    assert lines["eval-orc"] == "done: 40 of 40 episodes, 1 errors, success 0.026"  # its retry was used up
+    assert lines["oc"].startswith("stops 'train': ") and "\n" not in lines["oc"]  # one line, the script goes on
