@@ -84,15 +84,34 @@ training_data() {
 # clone whose own annotation was cut short has the records but part of the frames
 # (pipelines/lib/annotation_record.py). Training then would read part of the demos under the same --data.
 data_finished() {
-  local suite=$1 missing=()
-  python3 pipelines/lib/annotation_record.py "$RUNS/$suite/annotate.json" "$DATA/libero_plus" || missing+=("$RUNS/$suite/annotate.json")
-  if (( NOISY_PER_TASK > 0 )); then
-    python3 pipelines/lib/annotation_record.py "$RUNS/$suite/annotate_noise.json" "$DATA/libero_plus_noise" \
-      || missing+=("$RUNS/$suite/annotate_noise.json")
-  fi
+  local suite=$1 missing=() roots entry root record label
+  mapfile -t roots < <(annotated_roots)
+  for entry in "${roots[@]}"; do
+    read -r root record label <<< "$entry"
+    python3 pipelines/lib/annotation_record.py "$RUNS/$suite/$record" "$DATA/$root" || missing+=("$RUNS/$suite/$record")
+  done
   (( ${#missing[@]} == 0 )) && return 0
   echo "main_table.sh: $suite's data is not finished (not as ${missing[*]} recorded): run 'SUITES=$suite bash pipelines/main_table.sh data' to its end first" >&2
   return 1
+}
+
+# "root record label" of each annotated root a suite's data makes: its folder under DATA, the record
+# `slotvla annotate --json` writes for it under RUNS/<suite>, and a word for it
+annotated_roots() {
+  echo "libero_plus annotate.json clean"
+  if (( NOISY_PER_TASK > 0 )); then echo "libero_plus_noise annotate_noise.json noisy"; fi
+}
+
+# "stage data steps" of checkpoint $1 (s1, orc, oc or dense): what `train` trains it with and judges it by
+plan_of() {
+  if [[ $1 == s1 ]]; then echo "1 $S1_DATA $S1_STEPS"; else echo "2 $(training_data) $S2_STEPS"; fi
+}
+
+# Is checkpoint $2 (s1, orc, oc, dense) of suite $1 trained as plan_of says (finished_on)?
+trained() {
+  local stage data steps
+  read -r stage data steps < <(plan_of "$2")
+  finished_on "$RUNS/$1/$2" "$stage" "$data" "$steps" "$BATCH" "$WINDOW"
 }
 
 train() {
@@ -100,16 +119,16 @@ train() {
     data_finished "$suite" || exit 4
     local n; n=$(slots_of "$suite")
     local common=(--data "$(training_data)" --suites "$suite" --batch-size "$BATCH" --window "$WINDOW")
-    finished_on "$RUNS/$suite/s1" 1 "$S1_DATA" "$S1_STEPS" "$BATCH" "$WINDOW" || slotvla train --stage 1 --data "$S1_DATA" --suites "$suite" \
+    trained "$suite" s1 || slotvla train --stage 1 --data "$S1_DATA" --suites "$suite" \
       --batch-size "$BATCH" --window "$WINDOW" --variant orc \
       --slots "$n" --relation-queries "$n" --kept-slots 4 --steps "$S1_STEPS" --lr 3e-4 \
       --match-objectness "$S1_MATCH_OBJECTNESS" --match-relevance "$S1_MATCH_RELEVANCE" --relevance-rank "$S1_RANK" \
       --out "$RUNS/$suite/s1"
-    finished_on "$RUNS/$suite/orc" 2 "$(training_data)" "$S2_STEPS" "$BATCH" "$WINDOW" || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
+    trained "$suite" orc || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
       --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/orc"
-    finished_on "$RUNS/$suite/oc" 2 "$(training_data)" "$S2_STEPS" "$BATCH" "$WINDOW" || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
+    trained "$suite" oc || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
       --as-variant oc --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/oc"
-    finished_on "$RUNS/$suite/dense" 2 "$(training_data)" "$S2_STEPS" "$BATCH" "$WINDOW" || slotvla train --stage 2 "${common[@]}" --variant dense \
+    trained "$suite" dense || slotvla train --stage 2 "${common[@]}" --variant dense \
       --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/dense"
   done
 }
@@ -136,11 +155,10 @@ table() {
 # checkpoint as `train` would judge it (finished_on; nothing trains before the data is made), and each
 # evaluation folder's episodes (pipelines/lib/eval_record.py; `eval` stops at a checkpoint not trained).
 status() {
-  local suite msg rc entry root record label data_done n stage data steps
+  local suite msg rc roots entry root record label data_done n stage data steps
+  mapfile -t roots < <(annotated_roots)
   for suite in $SUITES; do
     echo "$suite:"
-    local roots=("libero_plus annotate.json clean")
-    if (( NOISY_PER_TASK > 0 )); then roots+=("libero_plus_noise annotate_noise.json noisy"); fi
     data_done=1
     for entry in "${roots[@]}"; do
       read -r root record label <<< "$entry"
@@ -152,7 +170,7 @@ status() {
       fi
     done
     for n in s1 orc oc dense; do
-      if [[ $n == s1 ]]; then stage=1 data=$S1_DATA steps=$S1_STEPS; else stage=2 data=$(training_data) steps=$S2_STEPS; fi
+      read -r stage data steps < <(plan_of "$n")
       rc=0; msg=$($RECORD finished-on "$RUNS/$suite/$n" "$stage" "$data" "$steps" "$BATCH" "$WINDOW" 2>&1) || rc=$?
       case $rc in
         0) echo "  $n: trained" ;;
