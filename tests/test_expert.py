@@ -146,13 +146,25 @@ def test_expert_lifts_the_bowl_out_of_the_top_drawer_past_the_cabinet_and_the_dr
         env.close()
     assert all(ok for ok, _ in outcomes.values()), f"(success, steps) per sampled state: {outcomes}"
 
-    from slotvla.libero.env import make_env
+
+@pytest.mark.sim
+def test_expert_puts_the_mug_in_the_microwave_by_its_handle_and_shuts_the_door():
+    # libero_10: the hand cannot follow the mug in under the microwave's ceiling, so the mug is held by
+    # its handle, set down inside the front edge from in front of the opening, and pushed in
+    from slotvla.data.recording import record_episode
+    from slotvla.libero.env import make_env, sampled_initial_state
     from slotvla.libero.expert import ScriptedExpert
 
     task = _libero_10_task("put_the_yellow_and_white_mug_in_the_microwave_and_close_it")
     env = make_env(task, cameras=(), hard_reset=False)
     try:
-        with pytest.raises(UnsupportedTask, match=r"microwave_1_heating_region.*hinged door"):
-            ScriptedExpert.for_task(task, env)
+        expert = ScriptedExpert.for_task(task, env)
+        region = "microwave_1_heating_region"
+        assert expert.plan == [PickPlace("white_yellow_mug_1", region, "in"), Close("microwave_1")]
+        assert expert._by_handle == {"white_yellow_mug_1"}
+        episode = record_episode(env, expert, task, sampled_initial_state(env, 1000), 1000, reset=False)
+        holds = [expert.holds(step) for step in expert.plan]
     finally:
         env.close()
+    assert episode.success, f"expert failed after {episode.steps} steps; steps holding: {holds}"
+    assert holds == [True, True]

@@ -512,7 +512,11 @@ class Door:
         solid = (np.asarray(model.geom_contype)[geoms] != 0) | (np.asarray(model.geom_conaffinity)[geoms] != 0)
         if not solid.any():
             raise UnsupportedTask(f"door joint {joint!r} of {fixture!r} moves no solid geom")
-        box = scene.geom_box(geoms[solid])
+        self.solid_geoms = geoms[solid]
+        lo, hi = (float(v) for v in model.jnt_range[j])
+        shut_high = close_at > (lo + hi) / 2  # which end of its range LIBERO calls closed
+        self.shut_qpos, self.open_qpos = (hi, lo) if shut_high else (lo, hi)
+        box = scene.geom_box(self.solid_geoms)
         self.top = float(box.hi[2])
         self.push_z = float(box.lo[2] + box.hi[2]) / 2 + FINGERTIP_BELOW_SITE
         # The free edge: the door's farthest corner from the hinge, in the plane.

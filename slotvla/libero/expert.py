@@ -5,7 +5,8 @@ to grasp into a table region, through the env's own OSC_POSE controller, so its 
 7-D deltas a learned policy emits. Each skill is a generator that looks at the live scene every step
 and yields one action, which keeps the closed loop (objects slip, the arm lags the set point) in one
 readable place. Grasping skills are here; those that move things without a grasp (hook a drawer, push
-a knob round, slide a dish or a bowl) are in `articulated.py`; both drive the hand through `motion.Hand`.
+a knob round, slide a dish or a bowl) are in `articulated.py`, and putting a handled object behind a
+hinged door's opening (a mug into a microwave) in `enclosure.py`; all drive the hand through `motion.Hand`.
 
 Contract (docs/dev/CONTRACTS.md):
 
@@ -34,6 +35,7 @@ from slotvla.libero.articulated import (
     push_to_region,
     turn_on_knob,
 )
+from slotvla.libero.enclosure import put_through_opening
 from slotvla.libero.goals import (
     Close,
     OpenDrawer,
@@ -71,7 +73,8 @@ class ScriptedExpert:
         self.scene = Scene(env)
         self._skills: Iterator[np.ndarray] | None = None
         self._push: set[PickPlace] = set()  # steps whose object is pushed, not carried
-        self._by_handle: set[str] = set()  # objects too wide to grasp whole, grasped by their handle
+        self._by_handle: set[str] = set()  # grasped by their handle: too wide to grasp whole, or put behind a door
+        self._through_door: set[PickPlace] = set()  # steps into a region behind a hinged door's opening
         self._spread: dict[str, np.ndarray] = {}  # per shared region, the axis its objects stand along
         self.hand: Hand | None = None  # made at `reset`, from the scene in its initial state
         self.phase = "idle"
@@ -101,11 +104,16 @@ class ScriptedExpert:
                             f"{step.target!r} is not a table region it could be pushed to"
                         )
             if isinstance(step, PickPlace) and step.relation == "in" and _door_owner(expert.scene, step.target):
-                raise UnsupportedTask(
-                    f"task {task.name!r}: {step.obj!r} into {step.target!r} is not scripted: that region is behind "
-                    f"a hinged door, and the hand, which holds objects from above, does not fit through the opening "
-                    "with one (the door itself is closed by close_door)"
-                )
+                # The hand cannot follow it in under the enclosure's ceiling: held by its handle, set down
+                # inside the front edge and pushed in (enclosure.py).
+                if expert._handle(step.obj) is None:
+                    raise UnsupportedTask(
+                        f"task {task.name!r}: {step.obj!r} into {step.target!r} is not scripted: that region is "
+                        f"behind a hinged door, the hand does not fit through the opening with an object held "
+                        "from above, and the object has no handle to hold it by from in front of the opening"
+                    )
+                expert._by_handle.add(step.obj)
+                expert._through_door.add(step)
             if isinstance(step, TurnOn):
                 Knob.of(expert.scene, step.fixture)  # raises UnsupportedTask for a fixture without a knob
             if isinstance(step, OpenDrawer):
@@ -181,7 +189,12 @@ class ScriptedExpert:
             yield from self._open_drawer(OpenDrawer(step.target))
         for _ in range(self.config.retries + 1):
             held = yield from self._pick(step.obj)
-            if held and (yield from self._place(step)):
+            if not held:
+                continue
+            if step in self._through_door:
+                if (yield from put_through_opening(self, step, self._handle(step.obj))):
+                    return
+            elif (yield from self._place(step)):
                 return
 
     def _pick(self, obj: str):
@@ -291,14 +304,14 @@ class ScriptedExpert:
     def _grasp_xy_and_axis(self, obj: str, box) -> tuple[np.ndarray, np.ndarray]:
         """Where to put the fingers (xy) and along which horizontal axis they close."""
         sc = self.scene
-        if _rim_grasped(obj):
-            # A bowl or a mug is grasped by its rim: one finger inside, one outside, closing along the radius.
-            return self._rim_grasp(obj, box)
         if obj in self._by_handle:
             # Fingers either side of the handle, closing across the line from the body's middle to it.
             handle = sc.geom_box(np.array([self._handle(obj)]))
             radial = handle.center[:2] - box.center[:2]
             return handle.center[:2], np.array([-radial[1], radial[0]]) / (np.linalg.norm(radial) + 1e-9)
+        if _rim_grasped(obj):
+            # A bowl or a mug is grasped by its rim: one finger inside, one outside, closing along the radius.
+            return self._rim_grasp(obj, box)
         ext, rot = sc.local_extents(obj)
         horizontal = [i for i in range(3) if abs(rot[2, i]) < 0.7]
         if not horizontal:
