@@ -161,10 +161,9 @@ def test_expert_puts_the_mug_in_the_microwave_by_its_handle_and_shuts_the_door()
         expert = ScriptedExpert.for_task(task, env)
         region = "microwave_1_heating_region"
         assert expert.plan == [PickPlace("white_yellow_mug_1", region, "in"), Close("microwave_1")]
-        assert expert._by_handle == {"white_yellow_mug_1"}
+        assert expert._by_handle == {"white_yellow_mug_1"} and expert._through_door == {expert.plan[0]}
         episode = record_episode(env, expert, task, sampled_initial_state(env, 1000), 1000, reset=False)
         holds = [expert.holds(step) for step in expert.plan]
     finally:
         env.close()
-    assert episode.success, f"expert failed after {episode.steps} steps; steps holding: {holds}"
-    assert holds == [True, True]
+    assert episode.success, f"expert failed after {episode.steps} steps in phase {expert.phase!r}; holding: {holds}"

@@ -60,7 +60,7 @@ def push_to_region(expert, step: PickPlace) -> Iterator[np.ndarray]:
             break
         u = _unit(goal - obj)
         aim = sc.eef_pos()[:2] + u * PUSH_LEAD
-        yield _slow(expert.hand.toward(np.r_[aim, z], CLOSE, u), PUSH_SPEED)
+        yield slow(expert.hand.toward(np.r_[aim, z], CLOSE, u), PUSH_SPEED)
     yield from expert.hand.move(sc.eef_pos() + np.r_[0, 0, 0.06], CLOSE, None, tol=0.02)
 
 
@@ -181,7 +181,7 @@ def _floor_height(scene, obj: str) -> float | None:
     return None if hit is None else float(start[2] + (end[2] - start[2]) * hit)
 
 
-def _slow(action: np.ndarray, speed: float) -> np.ndarray:
+def slow(action: np.ndarray, speed: float) -> np.ndarray:
     """The action with its translation clipped to `speed` of full scale."""
     out = action.copy()
     out[:3] = np.clip(out[:3], -speed, speed)
@@ -280,7 +280,7 @@ def nudge(expert, obj: str, shift: np.ndarray) -> Iterator[np.ndarray]:
         aim = sc.eef_pos()[:2] + d * PUSH_LEAD
         if np.dot(sc.eef_pos()[:2] - start, d) > inner + dist + 0.01:  # the bowl stayed behind
             break
-        yield _slow(expert.hand.toward(np.r_[aim, z], CLOSE, across), PUSH_SPEED)
+        yield slow(expert.hand.toward(np.r_[aim, z], CLOSE, across), PUSH_SPEED)
     # Back up and turn the hand back to its home rotation: the way the nudge turned it, not the other
     # (a skill that starts from a hand turned half round swings the arm about).
     home = expert.hand.home_rot @ expert.hand.closing_local
@@ -335,7 +335,7 @@ def open_drawer(expert, step) -> Iterator[np.ndarray]:
             if len(opened) > 20 and opened[-1] - opened[-21] < 0.005:  # the fingertips are not pulling it
                 break
             aim = drawer.hook_point() + site_from_tip + o * 0.03 + np.r_[0, 0, -0.012]
-            yield _slow(expert.hand.toward_pose(aim, approach, closing), DRAWER_PULL_SPEED)
+            yield slow(expert.hand.toward_pose(aim, approach, closing), DRAWER_PULL_SPEED)
         if drawer.opened() >= drawer.open_at + 0.01:
             break
         yield from expert.hand.move_pose(sc.eef_pos() + o * 0.04 + np.r_[0, 0, 0.03], approach, closing, tol=0.02)
@@ -461,7 +461,7 @@ def close_drawer(expert, drawer: Drawer) -> Iterator[np.ndarray]:
         if len(pushed) > 30 and pushed[-31] - pushed[-1] < 0.003:  # blocked
             break
         aim = drawer.bar_front() + site_from_tip - o * CLOSE_LEAD
-        yield _slow(expert.hand.toward_pose(aim, approach, closing), CLOSE_PUSH_SPEED)
+        yield slow(expert.hand.toward_pose(aim, approach, closing), CLOSE_PUSH_SPEED)
     yield from expert.hand.move_pose(sc.eef_pos() + o * 0.05 + np.r_[0, 0, 0.04], approach, closing, tol=0.02)
 
 
@@ -485,7 +485,7 @@ def close_door(expert, door: Door) -> Iterator[np.ndarray]:
             break
         turned = door.angle() - q0
         aim = door.contact_point(turned + DOOR_LEAD)
-        yield _slow(expert.hand.toward(np.r_[aim, door.push_z], CLOSE, door.radial_dir(turned + DOOR_LEAD)),
+        yield slow(expert.hand.toward(np.r_[aim, door.push_z], CLOSE, door.radial_dir(turned + DOOR_LEAD)),
                     CLOSE_PUSH_SPEED)
     yield from expert.hand.move(sc.eef_pos() + np.r_[0, 0, 0.06], CLOSE, None, tol=0.02)
 
@@ -513,9 +513,8 @@ class Door:
         if not solid.any():
             raise UnsupportedTask(f"door joint {joint!r} of {fixture!r} moves no solid geom")
         self.solid_geoms = geoms[solid]
-        lo, hi = (float(v) for v in model.jnt_range[j])
-        shut_high = close_at > (lo + hi) / 2  # which end of its range LIBERO calls closed
-        self.shut_qpos, self.open_qpos = (hi, lo) if shut_high else (lo, hi)
+        # the ends of its range, shut at the high one as `closed` has it (LIBERO's doors close toward 0)
+        self.open_qpos, self.shut_qpos = (float(v) for v in model.jnt_range[j])
         box = scene.geom_box(self.solid_geoms)
         self.top = float(box.hi[2])
         self.push_z = float(box.lo[2] + box.hi[2]) / 2 + FINGERTIP_BELOW_SITE

@@ -35,7 +35,7 @@ from slotvla.libero.articulated import (
     push_to_region,
     turn_on_knob,
 )
-from slotvla.libero.enclosure import put_through_opening
+from slotvla.libero.enclosure import check_region, put_through_opening, region_owner, why_not_through
 from slotvla.libero.goals import (
     Close,
     OpenDrawer,
@@ -106,6 +106,7 @@ class ScriptedExpert:
             if isinstance(step, PickPlace) and step.relation == "in" and _door_owner(expert.scene, step.target):
                 # The hand cannot follow it in under the enclosure's ceiling: held by its handle, set down
                 # inside the front edge and pushed in (enclosure.py).
+                check_region(expert.scene, step.target)
                 if expert._handle(step.obj) is None:
                     raise UnsupportedTask(
                         f"task {task.name!r}: {step.obj!r} into {step.target!r} is not scripted: that region is "
@@ -187,14 +188,20 @@ class ScriptedExpert:
             if shift is not None and np.any(shift):
                 yield from nudge(self, step.obj, shift)
             yield from self._open_drawer(OpenDrawer(step.target))
+        if step in self._through_door:
+            why = why_not_through(self.scene, step, self._handle(step.obj))
+            if why is not None:
+                self.phase = f"not put in: {why}"
+                return
         for _ in range(self.config.retries + 1):
             held = yield from self._pick(step.obj)
             if not held:
                 continue
             if step in self._through_door:
-                if (yield from put_through_opening(self, step, self._handle(step.obj))):
-                    return
-            elif (yield from self._place(step)):
+                placed = yield from put_through_opening(self, step, self._handle(step.obj))
+            else:
+                placed = yield from self._place(step)
+            if placed:
                 return
 
     def _pick(self, obj: str):
@@ -380,9 +387,8 @@ class ScriptedExpert:
 
 def _door_owner(scene, region: str) -> bool:
     """Whether the region site `region` belongs to a fixture with a hinged door (a microwave's heating region)."""
-    site = scene.env.object_sites_dict.get(region)
-    parent = getattr(site, "parent_name", None)
-    if not parent:
+    parent = region_owner(scene, region)
+    if parent is None:
         return False
     try:
         Door.of(scene, parent)

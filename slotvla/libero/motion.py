@@ -17,7 +17,9 @@ from slotvla.libero.scene import Scene
 OPEN, CLOSE = -1.0, 1.0  # the gripper's action
 # OSC_POSE maps an action of 1.0 to 0.05 m and 0.5 rad of set-point motion (the controller's output_max).
 POS_SCALE, ROT_SCALE = 0.05, 0.5
-HAND_HALF_LENGTH, HAND_ABOVE_SITE, HAND_HEIGHT = 0.10, 0.024, 0.13  # the Panda hand's box around the grip site
+# the Panda hand's box around the grip site: half its length along the closing axis, half its width across
+# it, and from how far above the grip site to how high it reaches
+HAND_HALF_LENGTH, HAND_HALF_WIDTH, HAND_ABOVE_SITE, HAND_HEIGHT = 0.10, 0.035, 0.024, 0.13
 STALL_STEPS = 12  # a waypoint is given up when the hand came less than 2 mm closer in this many steps
 
 
@@ -153,7 +155,8 @@ class Hand:
             # up, and is swept from above the approach height down to the grasp; a 1 cm grid of rays finds a
             # drawer's half-centimetre front panel.
             along = np.linspace(-HAND_HALF_LENGTH, HAND_HALF_LENGTH, 21)
-            footprint = [grip + radial * a + across * b for a in along for b in np.linspace(-0.035, 0.035, 8)]
+            width = np.linspace(-HAND_HALF_WIDTH, HAND_HALF_WIDTH, 8)
+            footprint = [grip + radial * a + across * b for a in along for b in width]
             if sc.column_free(footprint, z_hi + HAND_HEIGHT, z_lo + 0.01 + HAND_ABOVE_SITE, obj):
                 hand_free.append(radial)
         return fingers_free, hand_free
