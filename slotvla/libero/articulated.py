@@ -519,7 +519,7 @@ class Door:
         self.top = float(box.hi[2])
         self.push_z = float(box.lo[2] + box.hi[2]) / 2 + FINGERTIP_BELOW_SITE
         # The free edge: the door's farthest corner from the hinge, in the plane.
-        corners = np.array([[x, y] for x in (box.lo[0], box.hi[0]) for y in (box.lo[1], box.hi[1])])
+        corners = box.corners_xy
         radial = box.center[:2] - self.anchor[:2]
         self._radial0 = radial / (np.linalg.norm(radial) + 1e-9)
         reach = float(max(np.dot(c - self.anchor[:2], self._radial0) for c in corners))

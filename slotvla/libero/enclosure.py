@@ -210,7 +210,7 @@ def put_through_opening(expert, step: PickPlace, handle_geom: int) -> Iterator[n
 def depth_span(scene, obj: str, opening: Opening) -> tuple[float, float]:
     """How far behind the opening's plane the nearest and the farthest points of `obj`'s box are."""
     box = scene.box(obj)
-    corners = np.array([[x, y] for x in (box.lo[0], box.hi[0]) for y in (box.lo[1], box.hi[1])])
+    corners = box.corners_xy
     depths = corners @ opening.inward - opening.plane
     return float(depths.min()), float(depths.max())
 
@@ -224,7 +224,7 @@ def hand_across(
     from height heights[0] to heights[1], clear of what stands in front of the plane (a door not swung
     fully open, the panel beside the opening); the place nearest the stretch's middle, or None."""
     box = scene.box(obj)
-    corners = np.array([[x, y] for x in (box.lo[0], box.hi[0]) for y in (box.lo[1], box.hi[1])])
+    corners = box.corners_xy
     grip = float(np.dot(scene.eef_pos()[:2], opening.across_dir))
     rel = corners @ opening.across_dir - grip  # the object's extent along the opening, about the grip
     lo, hi = stretch[0] - rel.min(), stretch[1] - rel.max()

@@ -27,6 +27,11 @@ class Box:
     def size(self) -> np.ndarray:
         return self.hi - self.lo
 
+    @property
+    def corners_xy(self) -> np.ndarray:
+        """(4, 2) the box's corners seen from above."""
+        return np.array([[x, y] for x in (self.lo[0], self.hi[0]) for y in (self.lo[1], self.hi[1])])
+
 
 class Scene:
     """Read-only views of one env's simulator: bodies, geoms, sites and the robot's hand."""
