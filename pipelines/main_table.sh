@@ -138,7 +138,13 @@ evaluate() {
     for variant in orc oc dense; do
       local run=(python3 -m slotvla_eval.main_job --checkpoint "$RUNS/$suite/$variant" --suite "$suite" --trials "$TRIALS" \
                  --workers "$WORKERS" --out "$RUNS/$suite/eval-$variant")
-      "${run[@]}"
+      # a finished evaluation of these weights is not served again: that would only rewrite its committed
+      # server log and add a server start to its cost
+      if python3 pipelines/lib/eval_record.py --finished "$RUNS/$suite/eval-$variant" "$TRIALS" "$RUNS/$suite/$variant"; then
+        echo "main_table.sh: $RUNS/$suite/eval-$variant: every episode done with these weights; not served again"
+      else
+        "${run[@]}"
+      fi
       # the checkpoint's card gets the command, its table and its cost
       python3 pipelines/lib/card_evaluation.py "$RUNS/$suite/$variant" "$RUNS/$suite/eval-$variant" "${run[*]}"
     done

@@ -189,9 +189,9 @@ def _record(path: Path, recorded_frames: int) -> None:
     path.write_text(json.dumps({"recorded_frames": recorded_frames, "tasks": [task]}))
 
 
-def _main_table(step: str, runs: Path, data: Path) -> subprocess.CompletedProcess:
+def _main_table(step: str, runs: Path, data: Path, **env) -> subprocess.CompletedProcess:
     path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"  # this environment's python3
-    env = {**os.environ, "PATH": path, "RUNS": str(runs), "DATA": str(data), "SUITES": "libero_object"}
+    env = {**os.environ, "PATH": path, "RUNS": str(runs), "DATA": str(data), "SUITES": "libero_object", **env}
     return subprocess.run(["bash", str(ROOT / "pipelines" / "main_table.sh"), step], capture_output=True,
                           text=True, env=env, timeout=120)  # fmt: skip
 
@@ -336,3 +336,57 @@ def test_the_main_tables_status_says_what_is_done_and_what_each_step_would_do_ne
     assert lines["noisy data"] == "done" and lines["dense"] == "to train by 'train', resuming its saved state"
     assert lines["eval-orc"] == "done: 40 of 40 episodes, 1 errors, success 0.026"  # its retry was used up
     assert lines["oc"].startswith("stops 'train': ") and "\n" not in lines["oc"]  # one line, the script goes on
+
+
+def _finished_evaluation(runs: Path, variant: str, trials: int) -> Path:
+    """A checkpoint `variant` of libero_object with a card, and its evaluation folder with every episode
+    of 2 tasks x `trials` finished, summarised as of the checkpoint's weights."""
+    from slotvla.checkpoint import file_digest
+    from slotvla.train.card import EVAL_MARKER
+
+    ckpt, run = runs / "libero_object" / variant, runs / "libero_object" / f"eval-{variant}"
+    ckpt.mkdir(parents=True)
+    run.mkdir()
+    (ckpt / "model.safetensors").write_bytes(f"{variant} weights".encode())
+    (ckpt / "README.md").write_text(f"# card\n\n{EVAL_MARKER}\n\n## Evaluation\n\nNot evaluated yet.\n")
+    summary = _ablation_run(f"{variant}-main", successes=1, gmacs=0.1, trials=trials)
+    summary["policy"]["checkpoint_digest"] = file_digest(ckpt / "model.safetensors")
+    (run / "summary.json").write_text(json.dumps(summary))
+    (run / "episodes.jsonl").write_text("".join(_episode(t, i, False) for t in "ab" for i in range(trials)))
+    (run / "server.log").write_text("the run's own server log\n")
+    return run
+
+
+def test_the_main_table_serves_no_finished_evaluation_again(tmp_path):
+    runs = tmp_path / "runs"
+    folders = {v: _finished_evaluation(runs, v, trials=2) for v in ("orc", "oc")}
+    done = _main_table("eval", runs, tmp_path / "data", TRIALS="2")
+    # ORC and OC were passed over (a server would have rewritten their logs), their cards written from
+    # their summaries; the untrained dense stops `eval` as before
+    for variant, run in folders.items():
+        assert f"{run}: every episode done with these weights; not served again" in done.stdout
+        assert (run / "server.log").read_text() == "the run's own server log\n"
+        assert "Not evaluated yet" not in (runs / "libero_object" / variant / "README.md").read_text()
+    assert done.returncode == 2 and "libero_object/dense: no model.safetensors there" in done.stderr
+
+
+def test_an_evaluation_is_finished_only_when_every_episode_is_and_of_the_same_weights(tmp_path):
+    run = _finished_evaluation(tmp_path, "orc", trials=2)
+    ckpt = tmp_path / "libero_object" / "orc"
+
+    def finished(trials: int = 2) -> bool:
+        done = subprocess.run([sys.executable, "pipelines/lib/eval_record.py", "--finished", str(run), str(trials),
+                               str(ckpt)], capture_output=True, text=True, cwd=ROOT, timeout=120)  # fmt: skip
+        assert done.returncode in (0, 1), done.stderr
+        return done.returncode == 0
+
+    assert finished()
+    assert not finished(trials=3)  # a third trial per task is planned and not run
+    log = (run / "episodes.jsonl").read_text().splitlines(keepends=True)
+    (run / "episodes.jsonl").write_text("".join(log[:-1]) + _episode("b", 1, False, "env raised", 0))
+    assert not finished()  # its last episode failed with a retry left: `eval` would run it again
+    (run / "episodes.jsonl").write_text("".join(log))
+    (ckpt / "model.safetensors").write_bytes(b"retrained")
+    assert not finished()  # other weights than the summary's: evaluated again, where `eval` says so
+    (ckpt / "model.safetensors").unlink()
+    assert not finished()

@@ -1,11 +1,18 @@
-"""How far an evaluation folder is, for the pipelines' bash (run, not imported): one line, always exit 0.
+"""How far an evaluation folder is, for the pipelines' bash (run, not imported).
 
-    python3 pipelines/lib/eval_record.py FOLDER TRIALS
+    python3 pipelines/lib/eval_record.py FOLDER TRIALS                  one line, always exit 0
+    python3 pipelines/lib/eval_record.py --finished FOLDER TRIALS CKPT  exit 0: nothing left to run for CKPT
 
 Counted from the folder's `episodes.jsonl` as `slotvla eval` resumes it (the latest record of each
 task and trial; an error with a retry left is not finished), not from `summary.json`, which is written
 only at the end of a run and so lags one cut short. The planned count is the summary's tasks times
 TRIALS (10 tasks, as every LIBERO suite has, before a first summary exists).
+
+`--finished` is what lets `main_table.sh eval` pass over a finished evaluation without serving its
+checkpoint again (which would rewrite the folder's committed server log and add a server start to its
+cost): every planned episode finished, and the summary names the digest of CKPT's weights as those it
+served. Anything else (part-done, no summary, other weights, no checkpoint) exits 1 and the evaluation
+runs, where `slotvla eval` resumes it or says what is wrong.
 """
 
 from __future__ import annotations
@@ -19,15 +26,22 @@ from slotvla_eval.results import final_records, is_finished, read_jsonl
 LIBERO_TASKS = 10
 
 
-def describe(folder: Path, trials: int) -> str:
+def progress(folder: Path, trials: int) -> tuple[int, list[dict]] | None:
+    """(planned episodes, the finished ones' final records), or None before a first episode."""
     episodes = folder / "episodes.jsonl"
     if not episodes.is_file():
-        return "to evaluate by 'eval'"
+        return None
     summary = folder / "summary.json"
     tasks = len(json.loads(summary.read_text())["per_task"]) if summary.is_file() else LIBERO_TASKS
-    planned = tasks * trials
     finals = [r for r in final_records(read_jsonl(episodes)).values() if r["trial"] < trials]
-    finished = [r for r in finals if is_finished(r)]
+    return tasks * trials, [r for r in finals if is_finished(r)]
+
+
+def describe(folder: Path, trials: int) -> str:
+    counted = progress(folder, trials)
+    if counted is None:
+        return "to evaluate by 'eval'"
+    planned, finished = counted
     errors = sum(r.get("error") is not None for r in finished)
     successes = sum(bool(r.get("success")) for r in finished if r.get("error") is None)
     state = "done" if len(finished) >= planned else "to finish by 'eval'"
@@ -35,7 +49,26 @@ def describe(folder: Path, trials: int) -> str:
     return f"{state}: {len(finished)} of {planned} episodes, {errors} errors, success {rate}"
 
 
+def finished_for(folder: Path, trials: int, checkpoint: Path) -> bool:
+    """Has `folder` every planned episode finished, in a summary of `checkpoint`'s weights?"""
+    from slotvla.checkpoint import WEIGHTS_FILE, file_digest
+
+    counted = progress(folder, trials)
+    summary, weights = folder / "summary.json", checkpoint / WEIGHTS_FILE
+    if counted is None or len(counted[1]) < counted[0] or not summary.is_file() or not weights.is_file():
+        return False
+    served = json.loads(summary.read_text()).get("policy", {}).get("checkpoint_digest")
+    return served == file_digest(weights)
+
+
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--finished"]:
+        folder, trials, checkpoint = Path(argv[1]), int(argv[2]), Path(argv[3])
+        try:
+            return 0 if finished_for(folder, trials, checkpoint) else 1
+        except Exception as e:  # a torn or foreign file: evaluate, and let `slotvla eval` say what is wrong
+            print(f"eval_record: {folder}: {type(e).__name__}: {e}", file=sys.stderr)
+            return 1
     folder, trials = Path(argv[0]), int(argv[1])
     try:
         print(describe(folder, trials))
