@@ -332,6 +332,20 @@ def test_the_card_gives_each_run_its_cpu_hours_when_recorded():
     assert "wall time 1 s;" in stage2 and "CPU hours" not in stage2
 
 
+def test_the_card_says_what_each_variant_reads_and_gives_dense_no_slot_settings():
+    from slotvla.model.config import preset_config
+    from slotvla.train.card import render_card
+
+    runs = [_record(2, "s2", 200)]
+    cards = {v: render_card(preset_config(v, "tiny").to_dict(), runs) for v in ("orc", "oc", "dense")}
+    model = {v: card.split("## Stage")[0] for v, card in cards.items()}
+    assert "24 relation queries: 28 visual tokens a step" in model["orc"]
+    assert "kept slots 4), carryover on: 4 visual tokens a step" in model["oc"] and "relation" not in model["oc"]
+    # dense's config keeps its preset's slot settings, which its network never uses: the card names none
+    assert "256 dense visual tokens a step (no slots)" in model["dense"]
+    assert not any(word in model["dense"] for word in ("slot iterations", "filter", "kept slots", "relation"))
+
+
 def test_the_filter_ranking_term_joins_the_stage1_loss_only_when_weighted():
     from slotvla.train.losses import Stage1Weights
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from slotvla.cpu_time import cpu_hours
+from slotvla.model.config import ModelConfig
 
 HISTORY_FILE = "training.json"
 EVAL_MARKER = "<!-- evaluation: kept when the card is re-rendered -->"
@@ -71,6 +72,20 @@ def base_lines(bases: dict[str, dict[str, str]] | None) -> list[str]:
     ]
 
 
+def _model_line(cfg: dict[str, Any]) -> str:
+    """What the decoder reads. Dense has no slots: its config still holds the slot settings of the
+    preset it was made from, which its network never uses, so the card does not name them."""
+    tokens = ModelConfig.from_dict(cfg).visual_tokens_per_step
+    if cfg["variant"] == "dense":
+        return f"- variant `dense`: the decoder reads the encoder's {tokens} dense visual tokens a step (no slots)"
+    relations = f", {cfg['num_relation_queries']} relation queries" if cfg["variant"] == "orc" else ""
+    return (
+        f"- variant `{cfg['variant']}`, {cfg['num_slots']} slots, {cfg['slot_iters']} slot iterations, "
+        f"filter {'on' if cfg['use_filter'] else 'off'} (kept slots {cfg['kept_slots']}), "
+        f"carryover {'on' if cfg['carryover'] else 'off'}{relations}: {tokens} visual tokens a step"
+    )
+
+
 def render_card(cfg: dict[str, Any], runs: list[dict[str, Any]], previous_card: str | None = None) -> str:
     """Markdown model card: model, each stage's data/command/settings/figures, kept evaluation text."""
     q01 = [round(x, 4) for x in cfg["action_q01"]]
@@ -80,9 +95,7 @@ def render_card(cfg: dict[str, Any], runs: list[dict[str, Any]], previous_card: 
         "",
         "## Model",
         "",
-        f"- variant `{cfg['variant']}`, {cfg['num_slots']} slots, {cfg['slot_iters']} slot iterations, "
-        f"filter {'on' if cfg['use_filter'] else 'off'} (kept slots {cfg['kept_slots']}), "
-        f"carryover {'on' if cfg['carryover'] else 'off'}, {cfg['num_relation_queries']} relation queries",
+        _model_line(cfg),
         f"- cameras {', '.join(cfg['cameras'])} at {cfg['image_size']}x{cfg['image_size']} RGB; "
         f"action q01 {q01}, q99 {q99}",
         *base_lines(cfg.get("bases")),
