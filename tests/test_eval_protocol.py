@@ -113,6 +113,31 @@ def test_killed_run_resumes_without_repeating_or_losing_episodes(tmp_path):
     assert len(read_jsonl(out / "runs.jsonl")) == 1 and summary["overall"]["cpu_s"] > 0
 
 
+def test_a_run_stopped_by_sigterm_records_its_cost_and_resumes(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "slotvla.cli", "eval", "--policy", "zero", "--cameras", "",
+           "--suite", "libero_object", "--tasks", "1", "--trials", "4", "--workers", "1", "--inflight", "1",
+           "--max-steps", "60", "--out", str(out), "--no-progress", "--no-plots"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    log = out / "episodes.jsonl"
+    give_up = time.monotonic() + 240
+    while not (log.exists() and len(read_jsonl(log)) >= 1):
+        assert proc.poll() is None and time.monotonic() < give_up, "the run ended or stalled"
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGTERM)  # as `timeout` stops a chunk: the evaluator and its worker at once
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and "stopped by SIGTERM" in err and "the same command resumes it" in err
+    stopped = read_jsonl(out / "runs.jsonl")  # the cut-short chunk's cost is kept, with what it finished
+    assert len(stopped) == 1 and stopped[0]["cpu_s"] > 0 and stopped[0]["episodes"] == len(read_jsonl(log))
+    r = subprocess.run([*cmd, "--json"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads(r.stdout)
+    assert sorted(x["trial"] for x in read_jsonl(log)) == [0, 1, 2, 3] and summary["complete"]
+    runs = read_jsonl(out / "runs.jsonl")
+    assert len(runs) == 2 and summary["overall"]["cpu_s"] == pytest.approx(sum(x["cpu_s"] for x in runs), abs=0.2)
+
+
 def test_crashed_worker_process_is_replaced_and_its_episode_retried(tmp_path):
     import threading
 

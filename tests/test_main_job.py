@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -58,3 +62,36 @@ def test_each_run_adds_its_servers_cpu_to_the_record(tmp_path):
     assert first["cpu_s"] > 0 and second["cpu_s"] > 2 * first["cpu_s"] - 0.1
     record_server_cpu(path, 2**22 + 12345)  # gone (or never was): nothing to add
     assert json.loads(path.read_text()) == second
+
+
+# Stands in for `slotvla eval`: on SIGTERM it takes a moment to write its run record, then exits 143.
+_EVALUATOR = """
+import sys, time
+from pathlib import Path
+from slotvla_eval.termination import Terminated, sigterm_raises
+out = Path(sys.argv[1])
+try:
+    with sigterm_raises():
+        (out / "started").write_text("")
+        time.sleep(60)
+except Terminated as e:
+    time.sleep(0.5)
+    with open(out / "records", "a") as f:
+        f.write("run record\\n")
+    sys.exit(e.code)
+"""
+
+
+@pytest.mark.parametrize("whole_group", [True, False], ids=["timeout's group signal", "the main job alone"])
+def test_a_main_job_stopped_by_sigterm_waits_for_the_evaluator_to_record_its_run(tmp_path, whole_group):
+    child = [sys.executable, "-c", _EVALUATOR, str(tmp_path)]
+    script = f"import sys; from slotvla_eval.main_job import run_evaluator; sys.exit(run_evaluator({child!r}))"
+    proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True)
+    give_up = time.monotonic() + 60
+    while not (tmp_path / "started").exists():
+        assert proc.poll() is None and time.monotonic() < give_up
+        time.sleep(0.05)
+    (os.killpg if whole_group else os.kill)(proc.pid, signal.SIGTERM)
+    # the main job returned the evaluator's status once it had written its record, once
+    assert proc.wait(timeout=30) == 143
+    assert (tmp_path / "records").read_text() == "run record\n"

@@ -76,14 +76,19 @@ def run(args: argparse.Namespace) -> int:
         return 2
     from slotvla_eval.runner import run_eval
     from slotvla_eval.scheduler import RunAborted
+    from slotvla_eval.termination import Terminated, sigterm_raises
 
     try:
         # LIBERO prints to stdout; keep stdout for the one JSON object.
-        with contextlib.redirect_stdout(sys.stderr):
+        with sigterm_raises(), contextlib.redirect_stdout(sys.stderr):
             summary = run_eval(cfg, write_plots_files=not args.no_plots)
     except (ValueError, RunAborted) as e:
         print(f"slotvla eval: {e}", file=sys.stderr)
         return 1
+    except Terminated as e:
+        print(f"slotvla eval: stopped by SIGTERM; the finished episodes and this run's cost are in {cfg.out}: "
+              "the same command resumes it", file=sys.stderr)  # fmt: skip
+        return e.code
     o = summary["overall"]
     print(f"{cfg.suite}: success {o['success_rate']} over {o['episodes']} episodes, {o['errors']} errors, "
           f"{o['env_steps_per_s']} env steps/s; results in {cfg.out}", file=sys.stderr)

@@ -22,6 +22,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from slotvla_eval.termination import Terminated, sigterm_raises
+
 DEFAULT_CHECKPOINT = Path("checkpoints") / "slotvla-orc-tiny"
 WEIGHTS_FILE = "model.safetensors"  # slotvla.checkpoint.WEIGHTS_FILE (not imported: it brings torch)
 
@@ -76,6 +78,20 @@ def record_server_cpu(path: Path, pid: int) -> None:
     write_whole(path, json.dumps(record) + "\n")
 
 
+def run_evaluator(cmd: list[str]) -> int:
+    """Run `slotvla eval` to its end and return its exit status. Stopped by SIGTERM, it passes the
+    signal on (where a process-group signal, `timeout`'s, has not already reached the evaluator) and
+    waits while the evaluator writes its run's record, then returns the evaluator's status (143), so
+    that the main job still reads its server's CPU seconds: both halves of the chunk's cost are kept."""
+    proc = subprocess.Popen(cmd)
+    with sigterm_raises():
+        try:
+            return proc.wait()
+        except Terminated:
+            proc.terminate()  # the evaluator's own handler takes the first SIGTERM and ignores a second
+            return proc.wait()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", help=f"serve this checkpoint folder (default: ./{DEFAULT_CHECKPOINT})")
@@ -111,8 +127,8 @@ def main(argv: list[str] | None = None) -> int:
             )  # fmt: skip
             if args.video:
                 cmd.append("--video")
-            code = subprocess.run(cmd).returncode
-            record_server_cpu(out / SERVER_CPU_FILE, server.pid)
+            code = run_evaluator(cmd)
+            record_server_cpu(out / SERVER_CPU_FILE, server.pid)  # a server that drained and exited still counts
     except ServerStartError as exc:
         print(f"main job: {exc}", file=sys.stderr)
         return 1
