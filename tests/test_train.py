@@ -152,11 +152,11 @@ def test_a_killed_run_resumes_with_the_same_steps_and_optimizer_state(tmp_path):
     assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1, 2, 3]
     # the killed chunk's cost so far is kept in its last state, for the next chunk to count
     spent = json.loads((tmp_path / "cut" / "train_state_stage1" / "state.json").read_text())["extra"]["spent"]
-    assert spent["cpu_s"] > 0
+    assert spent["cpu_s"] > 0 and spent["wall_s"] > 0 and "loss" in spent["final"]
     # the same command again, in a "new process": a freshly built model with other weights
     resumed_model, resumed = run(tmp_path / "cut", model=_model(seed=123))
     assert resumed.resumed and resumed.start_step == 2 and resumed.end_step == steps
-    assert resumed.earlier_cpu_s == spent["cpu_s"]
+    assert resumed.earlier_cpu_s == spent["cpu_s"] and resumed.earlier_wall_s == spent["wall_s"]
     assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == list(range(1, steps + 1))
     for (n, a), b in zip(ref_model.state_dict().items(), resumed_model.state_dict().values(), strict=True):
         assert torch.equal(a, b), n
@@ -169,9 +169,12 @@ def test_a_killed_run_resumes_with_the_same_steps_and_optimizer_state(tmp_path):
     for pid, entries in opt_a.state_dict()["state"].items():
         for key, value in entries.items():
             assert torch.equal(value, opt_b.state_dict()["state"][pid][key]), (pid, key)
-    # a finished run restarted is a no-op that reports the same end
+    # a finished run restarted is a no-op that reports the same end, and (as one killed while writing its
+    # card would need) the throughput and final losses its last saved state measured, not none
     _, again = run(tmp_path / "cut")
     assert again.start_step == again.end_step == steps
+    assert again.final == resumed.final and again.final["loss"] > 0
+    assert again.frames_per_s == pytest.approx(resumed.frames_per_s, rel=1e-6) and again.frames_per_s > 0
 
 
 def test_resume_refuses_a_different_setup(tmp_path):

@@ -170,6 +170,15 @@ def _earlier_cpu_s(result, earlier: list[dict]) -> float:
     return earlier[-1].get("cpu_s", 0.0) if earlier else 0.0
 
 
+def _earlier_wall_s(result, earlier: list[dict]) -> float:
+    """Wall seconds of the chunks before this process, as `_earlier_cpu_s` counts their CPU."""
+    if not result.resumed:
+        return 0.0
+    if result.earlier_wall_s is not None:
+        return result.earlier_wall_s
+    return earlier[-1].get("wall_s", 0.0) if earlier else 0.0
+
+
 def run_training(req: TrainRequest) -> dict[str, Any]:
     """Train one stage as requested; write the checkpoint, log, plot and card; return the summary."""
     from slotvla.actions import ActionCodec, percentiles
@@ -294,7 +303,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             else None,
             "resumed": result.resumed,
             # a chunked run (--stop-after, or a kill) sums the wall time of its processes
-            "wall_s": result.wall_s + (earlier[-1]["wall_s"] if earlier and result.resumed else 0.0),
+            "wall_s": result.wall_s + _earlier_wall_s(result, earlier),
             "cpu_s": cpu_s + _earlier_cpu_s(result, earlier),
             "quality_split": "val" if req.split == "train" else "val (also trained on: --split all)",
         }

@@ -123,9 +123,10 @@ class TrainResult:
     wall_s: float
     final: dict[str, float] = field(default_factory=dict)
     resumed: bool = False
-    # CPU seconds the processes before this one spent up to the state it resumed from (every earlier
-    # chunk, killed ones included); None when resumed from a state that did not record it
+    # CPU and wall seconds the processes before this one spent up to the state it resumed from (every
+    # earlier chunk, killed ones included); None when resumed from a state that did not record it
     earlier_cpu_s: float | None = 0.0
+    earlier_wall_s: float | None = 0.0
 
 
 def fit(
@@ -177,9 +178,10 @@ def fit(
                     "resume with the same command, or choose another --out"
                 )
         start = loaded.step
-        earlier_cpu_s = loaded.extra.get("spent", {}).get("cpu_s")
+        earlier = loaded.extra.get("spent", {})
     else:
-        earlier_cpu_s = 0.0
+        earlier = {"cpu_s": 0.0, "wall_s": 0.0}
+    earlier_cpu_s, earlier_wall_s = earlier.get("cpu_s"), earlier.get("wall_s")
     stop = cfg.steps if cfg.stop_after is None else min(cfg.steps, start + cfg.stop_after)
     step_module: nn.Module = _ObjectiveModule(model, objective, device)
     if runtime.world > 1:
@@ -262,7 +264,14 @@ def fit(
             # states kept it counts from here on)
             cpu_s = sum_over_ranks(process_cpu_s(), runtime)
             if runtime.is_main:
-                spent = {"cpu_s": (earlier_cpu_s or 0.0) + cpu_s}
+                # and the wall time, throughput and final losses, which a process resuming after the
+                # last save (killed during the card's writing) has no steps of its own to measure
+                spent = {
+                    "cpu_s": (earlier_cpu_s or 0.0) + cpu_s,
+                    "wall_s": (earlier_wall_s or 0.0) + time.perf_counter() - t_run,
+                    "frames_per_s": timed_frames / timed_s if timed_s > 0 else 0.0,
+                    "final": _means(recent),
+                }
                 save_train_state(state_dir, model, optimizer, done, {**extra, "spent": spent})
                 # plotting costs about a second: at the end, and at most once a minute before it
                 if done == stop or time.perf_counter() - t_plot > 60:
@@ -275,10 +284,9 @@ def fit(
     if end > start and timed_frames == 0:  # a single-step run: time that one step
         timed_frames, timed_s = frames_per_step, max(1e-9, time.perf_counter() - t_run)
     fps = timed_frames / timed_s if timed_s > 0 else 0.0
-    final = {}
-    for key in recent[-1] if recent else {}:
-        vals = [r[key] for r in recent if key in r]
-        final[key] = sum(vals) / len(vals)
+    final = _means(recent)
+    if end == start and start > 0:  # nothing left to train: what the state saved at the end measured
+        fps, final = earlier.get("frames_per_s", 0.0), earlier.get("final", {})
     return TrainResult(
         stage=cfg.stage,
         start_step=start,
@@ -288,4 +296,14 @@ def fit(
         final=final,
         resumed=start > 0,
         earlier_cpu_s=earlier_cpu_s,
+        earlier_wall_s=earlier_wall_s,
     )
+
+
+def _means(records: list[dict[str, float]]) -> dict[str, float]:
+    """The mean of each value over `records` (the last 50 steps' logs), by the keys of the last one."""
+    means = {}
+    for key in records[-1] if records else {}:
+        vals = [r[key] for r in records if key in r]
+        means[key] = sum(vals) / len(vals)
+    return means
