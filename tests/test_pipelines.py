@@ -151,6 +151,33 @@ def test_a_checkpoint_trained_on_other_data_stops_the_pipeline_instead_of_being_
     assert finished_on("clean,noisy").stdout.strip() == "train"  # unfinished: trained (resumed)
 
 
+def test_a_stage_2_checkpoint_on_a_stage_1_trained_again_since_stops_the_pipeline(tmp_path):
+    from slotvla.checkpoint import file_digest
+
+    s1, orc = tmp_path / "s1", tmp_path / "orc"
+    s1.mkdir()
+    orc.mkdir()
+    (s1 / "model.safetensors").write_bytes(b"stage 1")
+    run = {"stage": 2, "finished": True, "data": "clean", "init": str(s1),
+           "init_digest": file_digest(s1 / "model.safetensors")}  # fmt: skip
+    (orc / "training.json").write_text(json.dumps({"runs": [run]}))
+
+    def finished_on() -> subprocess.CompletedProcess:
+        script = f"set -euo pipefail; source pipelines/lib/checkpoints.sh; finished_on {orc} 2 clean || echo train"
+        return subprocess.run(["bash", "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=60)
+
+    assert finished_on().returncode == 0  # built on the stage 1 that is there: skipped
+    (s1 / "model.safetensors").write_bytes(b"stage 1, trained again")
+    again = finished_on()
+    assert again.returncode == 3 and "train" not in again.stdout  # not skipped into the table, not retrained
+    assert f"trained from {s1} holding weights {run['init_digest']}" in again.stderr
+    (s1 / "model.safetensors").unlink()
+    assert finished_on().returncode == 3
+    del run["init_digest"]  # a record from before runs kept the digest is taken as it is
+    (orc / "training.json").write_text(json.dumps({"runs": [run]}))
+    assert finished_on().returncode == 0
+
+
 def test_a_checkpoint_trained_with_another_budget_stops_the_pipeline_instead_of_being_skipped(tmp_path):
     ckpt = tmp_path / "oc"
     ckpt.mkdir()

@@ -4,7 +4,8 @@
                                                                            exit 0: its last stage run finished on
                                                                            --data DATA (with that budget); 10: not
                                                                            finished (train it); 3: finished on other
-                                                                           data or another budget; else an error
+                                                                           data, another budget or from an --init
+                                                                           trained again since; else an error
     python3 pipelines/lib/training_record.py data CKPT STAGE               print the last finished run's --data
     python3 pipelines/lib/training_record.py budget CKPT STAGE             print its steps batch window lr and
                                                                            stage-1 objective flags (0 where absent)
@@ -52,6 +53,18 @@ def main(argv: list[str]) -> int:
                   "the data it read (NOISY_PER_TASK, S1_DATA)",
                   file=sys.stderr)
             return 3
+        # a stage 2 built on an --init that was trained again since would mix two stage 1s in one table
+        init, init_digest = last.get("init"), last.get("init_digest")
+        if init and init_digest:  # (records written before runs kept the digest are not checked)
+            from slotvla.checkpoint import WEIGHTS_FILE, file_digest
+
+            weights = Path(init) / WEIGHTS_FILE
+            now = file_digest(weights) if weights.is_file() else "no weights"
+            if now != init_digest:
+                print(f"{ckpt} was trained from {init} holding weights {init_digest}, which now holds {now}: "
+                      "move the checkpoint away (git mv) to train it again on it",
+                      file=sys.stderr)  # fmt: skip
+                return 3
         # a run of another budget would sit in a table whose variants share one (and a longer --steps
         # on a finished folder resumes it under another LR schedule, not a run of that budget)
         if len(argv) == 7:

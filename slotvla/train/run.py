@@ -182,7 +182,7 @@ def _earlier_wall_s(result, earlier: list[dict]) -> float:
 def run_training(req: TrainRequest) -> dict[str, Any]:
     """Train one stage as requested; write the checkpoint, log, plot and card; return the summary."""
     from slotvla.actions import ActionCodec, percentiles
-    from slotvla.checkpoint import CARD_FILE, save_checkpoint
+    from slotvla.checkpoint import CARD_FILE, WEIGHTS_FILE, file_digest, save_checkpoint
     from slotvla.train.card import history_after, read_history, render_card, write_history
     from slotvla.train.distributed import barrier, setup_runtime, sum_over_ranks, teardown
     from slotvla.train.local_processes import split_batch
@@ -287,6 +287,8 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "episodes": _episode_count(train_set),
             "command": req.command or "slotvla " + shlex.join(sys.argv[1:]),
             "init": req.init,
+            # which weights --init held: a pipeline must not take this run for one on a retrained --init
+            "init_digest": file_digest(Path(req.init) / WEIGHTS_FILE) if req.init else None,
             "batch_size": cfg.batch_size * runtime.world,  # the step's windows, over every process
             "batch_per_process": cfg.batch_size,
             "lr": req.lr,
