@@ -164,7 +164,9 @@ def test_a_stage_2_checkpoint_on_a_stage_1_trained_again_since_stops_the_pipelin
 
     def finished_on() -> subprocess.CompletedProcess:
         script = f"set -euo pipefail; source pipelines/lib/checkpoints.sh; finished_on {orc} 2 clean || echo train"
-        return subprocess.run(["bash", "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=60)
+        path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"  # python3 with slotvla
+        return subprocess.run(["bash", "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=60,
+                              env={**os.environ, "PATH": path})  # fmt: skip
 
     assert finished_on().returncode == 0  # built on the stage 1 that is there: skipped
     (s1 / "model.safetensors").write_bytes(b"stage 1, trained again")
@@ -409,6 +411,11 @@ def test_an_evaluation_is_finished_only_when_every_episode_is_and_of_the_same_we
 
     assert finished()
     assert not finished(trials=3)  # a third trial per task is planned and not run
+    summary = json.loads((run / "summary.json").read_text())
+    stale = _ablation_run("orc-main", successes=1, gmacs=0.1, trials=1) | {"policy": summary["policy"]}
+    (run / "summary.json").write_text(json.dumps(stale))
+    assert not finished()  # the log is whole but the summary is of an earlier, shorter run: resumed
+    (run / "summary.json").write_text(json.dumps(summary))
     log = (run / "episodes.jsonl").read_text().splitlines(keepends=True)
     (run / "episodes.jsonl").write_text("".join(log[:-1]) + _episode("b", 1, False, "env raised", 0))
     assert not finished()  # its last episode failed with a retry left: `eval` would run it again

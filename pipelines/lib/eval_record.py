@@ -10,9 +10,10 @@ TRIALS (10 tasks, as every LIBERO suite has, before a first summary exists).
 
 `--finished` is what lets `main_table.sh eval` pass over a finished evaluation without serving its
 checkpoint again (which would rewrite the folder's committed server log and add a server start to its
-cost): every planned episode finished, and the summary names the digest of CKPT's weights as those it
-served. Anything else (part-done, no summary, other weights, no checkpoint) exits 1 and the evaluation
-runs, where `slotvla eval` resumes it or says what is wrong.
+cost): every planned episode finished, a complete summary of just those episodes, and that summary
+names the digest of CKPT's weights as those it served. Anything else (part-done, no summary or an
+older one, other weights, no checkpoint) exits 1 and the evaluation runs, where `slotvla eval`
+resumes it or refuses it, saying what differs.
 """
 
 from __future__ import annotations
@@ -57,8 +58,13 @@ def finished_for(folder: Path, trials: int, checkpoint: Path) -> bool:
     summary, weights = folder / "summary.json", checkpoint / WEIGHTS_FILE
     if counted is None or len(counted[1]) < counted[0] or not summary.is_file() or not weights.is_file():
         return False
-    served = json.loads(summary.read_text()).get("policy", {}).get("checkpoint_digest")
-    return served == file_digest(weights)
+    planned, finished = counted
+    s = json.loads(summary.read_text())
+    # the summary of this log, whole: a run stopped after its last episode was logged but before it wrote
+    # the summary left an older one, which a resume rewrites (with the stopped chunk's cost)
+    if not (s.get("complete") and s.get("planned_episodes") == planned and s["overall"]["episodes"] == len(finished)):
+        return False
+    return s.get("policy", {}).get("checkpoint_digest") == file_digest(weights)
 
 
 def main(argv: list[str]) -> int:
