@@ -211,6 +211,21 @@ def test_resume_refuses_another_budget(tmp_path):
             run(**change)
 
 
+def test_resume_refuses_a_stage_1_trained_again_but_takes_a_state_from_before_digests(tmp_path):
+    def run(out, stop_after=None, **extra):
+        other = _model()
+        cfg = TrainConfig(stage=1, steps=2, batch_size=2, lr=1e-3, warmup_steps=1, save_every=1, stop_after=stop_after)
+        return fit(other, Stage1Objective(), stage1_parameters(other), _data(), collate, cfg, out, CPU, 3,
+                   extra_state=extra)  # fmt: skip
+
+    assert run(tmp_path / "a", 1, init_digest="sha256:first").end_step == 1  # the first chunk
+    with pytest.raises(ValueError, match=r"saved with init_digest='sha256:first', this run has 'sha256:again'"):
+        run(tmp_path / "a", init_digest="sha256:again")  # its --init was trained again between the chunks
+    assert run(tmp_path / "a", init_digest="sha256:first").end_step == 2
+    run(tmp_path / "b", 1)  # a state saved before states kept the digest resumes
+    assert run(tmp_path / "b", init_digest="sha256:any").start_step == 1
+
+
 def test_sampler_batches_depend_only_on_seed_step_and_rank():
     a = StepBatchSampler(100, 4, seed=1, start=0, stop=10)
     b = StepBatchSampler(100, 4, seed=1, start=6, stop=10)

@@ -241,6 +241,10 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
         trainable, prepare = stage2_parameters(model), freeze_stage1
         metrics = lambda ex: {"bin_accuracy": float(ex["bin_accuracy"])}  # noqa: E731
     extra = {"model_config": model.cfg.to_dict(), "window": req.window, "data": str(req.data)}
+    if req.init:
+        # which weights --init held when this run began: a resume from --init trained again since is
+        # refused, and a pipeline must not take this run for one on the new --init
+        extra["init_digest"] = file_digest(Path(req.init) / WEIGHTS_FILE)
     result = fit(
         model,
         objective,
@@ -287,8 +291,7 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             "episodes": _episode_count(train_set),
             "command": req.command or "slotvla " + shlex.join(sys.argv[1:]),
             "init": req.init,
-            # which weights --init held: a pipeline must not take this run for one on a retrained --init
-            "init_digest": file_digest(Path(req.init) / WEIGHTS_FILE) if req.init else None,
+            "init_digest": extra.get("init_digest"),
             "batch_size": cfg.batch_size * runtime.world,  # the step's windows, over every process
             "batch_per_process": cfg.batch_size,
             "lr": req.lr,

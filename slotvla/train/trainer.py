@@ -170,8 +170,8 @@ def fit(
     if find_train_state(state_dir) is not None:
         loaded = load_train_state(state_dir, model, optimizer, device)
         for key, value in extra.items():
-            if key == "budget" and key not in loaded.extra:
-                continue  # a state saved before states kept their budget
+            if key in ("budget", "init_digest") and key not in loaded.extra:
+                continue  # a state saved before states kept their budget, or their --init's digest
             if loaded.extra.get(key) != value:
                 raise ValueError(
                     f"{state_dir} was saved with {key}={loaded.extra.get(key)!r}, this run has {value!r}; "
