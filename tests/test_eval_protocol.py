@@ -129,7 +129,8 @@ def test_a_run_stopped_by_sigterm_records_its_cost_and_resumes(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143 and "stopped by SIGTERM" in err and "the same command resumes it" in err
     stopped = read_jsonl(out / "runs.jsonl")  # the cut-short chunk's cost is kept, with what it finished
-    assert len(stopped) == 1 and stopped[0]["cpu_s"] > 0 and stopped[0]["episodes"] == len(read_jsonl(log))
+    logged = len(read_jsonl(log))  # (a signal between an episode's log line and its count: one fewer)
+    assert len(stopped) == 1 and stopped[0]["cpu_s"] > 0 and logged - 1 <= stopped[0]["episodes"] <= logged
     r = subprocess.run([*cmd, "--json"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     summary = json.loads(r.stdout)

@@ -95,3 +95,11 @@ def test_a_main_job_stopped_by_sigterm_waits_for_the_evaluator_to_record_its_run
     # the main job returned the evaluator's status once it had written its record, once
     assert proc.wait(timeout=30) == 143
     assert (tmp_path / "records").read_text() == "run record\n"
+
+
+def test_an_evaluator_killed_before_its_handler_reports_the_shells_status():
+    from slotvla_eval.main_job import run_evaluator
+
+    killed = [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGTERM)"]
+    assert run_evaluator(killed) == 143  # as bash reports a child ended by SIGTERM, not Python's 241
+    assert run_evaluator([sys.executable, "-c", "raise SystemExit(3)"]) == 3

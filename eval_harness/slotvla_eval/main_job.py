@@ -86,13 +86,24 @@ def run_evaluator(cmd: list[str]) -> int:
     proc = subprocess.Popen(cmd)
     with sigterm_raises():
         try:
-            return proc.wait()
+            code = proc.wait()
         except Terminated:
             proc.terminate()  # the evaluator's own handler takes the first SIGTERM and ignores a second
-            return proc.wait()
+            code = proc.wait()
+    # killed by a signal before its handler was in place (still importing): the shell's 128 + N
+    return 128 - code if code < 0 else code
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        with sigterm_raises():  # stopped while the server starts: it is still stopped on the way out
+            return _main(argv)
+    except Terminated as stop:
+        print("main job: stopped by SIGTERM; the same command resumes the evaluation", file=sys.stderr)
+        return stop.code
+
+
+def _main(argv: list[str] | None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", help=f"serve this checkpoint folder (default: ./{DEFAULT_CHECKPOINT})")
     p.add_argument("--suite", default="libero_object")
