@@ -159,24 +159,16 @@ def _matched_iou(extras: dict) -> dict[str, float]:
     return {"matched_iou": float(iou.mean())}
 
 
-def _earlier_cpu_s(result, earlier: list[dict]) -> float:
-    """CPU seconds of the chunks before this process: from the training state it resumed from, which
-    counts killed chunks too; for a state saved before it recorded that, the last finished chunk's
-    record (`--stop-after`), else 0."""
+def _earlier(result, earlier: list[dict], key: str) -> float:
+    """CPU or wall seconds (`key`: "cpu_s", "wall_s") of the chunks before this process: from the
+    training state it resumed from, which counts killed chunks too; for a state saved before it
+    recorded them, the last finished chunk's record (`--stop-after`), else 0."""
     if not result.resumed:
         return 0.0
-    if result.earlier_cpu_s is not None:
-        return result.earlier_cpu_s
-    return earlier[-1].get("cpu_s", 0.0) if earlier else 0.0
-
-
-def _earlier_wall_s(result, earlier: list[dict]) -> float:
-    """Wall seconds of the chunks before this process, as `_earlier_cpu_s` counts their CPU."""
-    if not result.resumed:
-        return 0.0
-    if result.earlier_wall_s is not None:
-        return result.earlier_wall_s
-    return earlier[-1].get("wall_s", 0.0) if earlier else 0.0
+    spent = result.earlier_cpu_s if key == "cpu_s" else result.earlier_wall_s
+    if spent is not None:
+        return spent
+    return earlier[-1].get(key, 0.0) if earlier else 0.0
 
 
 def run_training(req: TrainRequest) -> dict[str, Any]:
@@ -308,8 +300,8 @@ def run_training(req: TrainRequest) -> dict[str, Any]:
             else None,
             "resumed": result.resumed,
             # a chunked run (--stop-after, or a kill) sums the wall time of its processes
-            "wall_s": result.wall_s + _earlier_wall_s(result, earlier),
-            "cpu_s": cpu_s + _earlier_cpu_s(result, earlier),
+            "wall_s": result.wall_s + _earlier(result, earlier, "wall_s"),
+            "cpu_s": cpu_s + _earlier(result, earlier, "cpu_s"),
             "quality_split": "val" if req.split == "train" else "val (also trained on: --split all)",
         }
         runs = history_after(base, record, continued=req.init is not None)
