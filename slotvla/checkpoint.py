@@ -21,6 +21,7 @@ from safetensors.torch import load_file, save_file
 from slotvla.model.bases import BaseModelError
 from slotvla.model.config import ModelConfig
 from slotvla.model.slotvla import SlotVLA
+from slotvla.run_record import write_whole
 from slotvla.train.card import base_lines
 
 CONFIG_FILE = "config.json"
@@ -62,9 +63,10 @@ def save_checkpoint(model: SlotVLA, out_dir: str | Path, card: str | None = None
     tmp = out / (WEIGHTS_FILE + ".tmp")
     save_file(state, str(tmp), metadata={"format": "pt", "variant": model.cfg.variant})
     tmp.replace(out / WEIGHTS_FILE)  # atomic: a crash never leaves a half-written weights file
-    (out / CONFIG_FILE).write_text(model.cfg.to_json() + "\n")
+    # whole or not at all, as the weights: a job stopped mid-save (`timeout`) must not leave half a file
+    write_whole(out / CONFIG_FILE, model.cfg.to_json() + "\n")
     if card is not None or not (out / CARD_FILE).exists():
-        (out / CARD_FILE).write_text(card if card is not None else default_card(model.cfg))
+        write_whole(out / CARD_FILE, card if card is not None else default_card(model.cfg))
     return out
 
 

@@ -14,6 +14,7 @@ from typing import Any
 
 from slotvla.cpu_time import cpu_hours
 from slotvla.model.config import ModelConfig
+from slotvla.run_record import write_whole
 
 HISTORY_FILE = "training.json"
 EVAL_MARKER = "<!-- evaluation: kept when the card is re-rendered -->"
@@ -28,8 +29,9 @@ def read_history(ckpt_dir: str | Path | None) -> list[dict[str, Any]]:
 
 
 def write_history(ckpt_dir: str | Path, runs: list[dict[str, Any]]) -> None:
-    """Write training.json with the given records."""
-    Path(ckpt_dir, HISTORY_FILE).write_text(json.dumps({"runs": runs}, indent=2) + "\n")
+    """Write training.json with the given records, whole or not at all: the pipelines read it to judge
+    whether a checkpoint is trained."""
+    write_whole(Path(ckpt_dir, HISTORY_FILE), json.dumps({"runs": runs}, indent=2) + "\n")
 
 
 def history_after(base: list[dict[str, Any]], record: dict[str, Any], continued: bool) -> list[dict[str, Any]]:
