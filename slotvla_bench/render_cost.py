@@ -7,7 +7,10 @@ with MuJoCo through Mesa's llvmpipe, a CPU rasteriser whose vertex stage runs on
 one JSON object: the visual mesh faces the camera draws, and the CPU milliseconds per frame of an
 RGB + depth render (what a policy's camera costs), of an instance-segmentation render (what
 annotation adds), and of an RGB render with the visual meshes hidden (the scene without them), so
-the share of the meshes in a frame's cost can be read off. Also the CPU seconds of an episode's reset
+the share of the meshes in a frame's cost can be read off. Then the reflective planes and boxes the
+camera draws (MuJoCo draws the whole scene once more, mirrored, for each) and the RGB + depth render
+with reflections off, with the share of its pixels that then change: what reflections cost, and that
+turning them off would change the images. Also the CPU seconds of an episode's reset
 (`env.reset()` and `set_init_state`) with LIBERO's hard reset, which rebuilds the model and its render
 context from the XML, against `make_env`'s default soft reset, which leaves the same env.
 """
@@ -91,6 +94,24 @@ def main() -> None:
         out["rgb_depth_without_meshes_cpu_ms"] = cpu_ms_per_frame(rgb_depth, args.frames)
         for g, v in zip(groups, saved, strict=True):
             context.vopt.geomgroup[g] = v
+
+        reflective = (int(mujoco.mjtGeom.mjGEOM_PLANE), int(mujoco.mjtGeom.mjGEOM_BOX))
+        out["reflective_geoms_drawn"] = [
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+            for g in shown
+            if int(model.geom_type[g]) in reflective
+            and model.geom_matid[g] >= 0
+            and model.mat_reflectance[model.geom_matid[g]] > 0
+        ]
+        with_reflection = sim.render(size, size, camera_name="agentview")  # (H, W, 3) uint8
+        flag = mujoco.mjtRndFlag.mjRND_REFLECTION
+        context.scn.flags[flag] = 0
+        try:
+            out["rgb_depth_without_reflection_cpu_ms"] = cpu_ms_per_frame(rgb_depth, args.frames)
+            without = sim.render(size, size, camera_name="agentview")
+        finally:
+            context.scn.flags[flag] = 1
+        out["pixels_changed_without_reflection"] = round(float((with_reflection != without).any(-1).mean()), 4)
     finally:
         env.close()
     for name, hard in (("hard_reset_cpu_s", True), ("soft_reset_cpu_s", False)):

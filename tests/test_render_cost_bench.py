@@ -25,8 +25,11 @@ def test_a_frame_is_split_into_meshes_and_the_rest():
     assert report["task"] == "put_the_bowl_on_the_plate" and report["image_size"] == 64
     assert 0 < report["mesh_geoms_drawn"] <= report["geoms_drawn"] and report["mesh_faces_drawn"] > 1000
     for key in ("rgb_depth_cpu_ms", "segmentation_cpu_ms", "rgb_depth_without_meshes_cpu_ms",
-                "hard_reset_cpu_s", "soft_reset_cpu_s"):
+                "rgb_depth_without_reflection_cpu_ms", "hard_reset_cpu_s", "soft_reset_cpu_s"):
         assert report[key] > 0
+    # the flat stove's box top reflects the scene in libero_goal's kitchen, visibly
+    assert "flat_stove_1_base_vis" in report["reflective_geoms_drawn"]
+    assert 0 < report["pixels_changed_without_reflection"] < 1
 
 
 def test_bad_counts_are_refused_naming_every_flag():
