@@ -105,12 +105,13 @@ def main() -> None:
         ]
         with_reflection = sim.render(size, size, camera_name="agentview")  # (H, W, 3) uint8
         flag = mujoco.mjtRndFlag.mjRND_REFLECTION
+        was = int(context.scn.flags[flag])
         context.scn.flags[flag] = 0
         try:
             out["rgb_depth_without_reflection_cpu_ms"] = cpu_ms_per_frame(rgb_depth, args.frames)
             without = sim.render(size, size, camera_name="agentview")
         finally:
-            context.scn.flags[flag] = 1
+            context.scn.flags[flag] = was  # as the mesh groups above: put back what the scene had
         out["pixels_changed_without_reflection"] = round(float((with_reflection != without).any(-1).mean()), 4)
     finally:
         env.close()
