@@ -8,8 +8,10 @@ its one torch thread), then for each load C runs C client threads in this proces
 `--steps` steps each, against the websocket server, `slotvla serve` over unary Act and over
 StreamEpisode, in turn, so the machine's drift hits all three alike; three such rounds by default, the
 best of each kept, since this project's VM has stretches of minutes at half speed that one 3-second
-run of one server can fall into alone. Prints calls/s (all calls over the
-wall time) and the p50 round trip side by side, and one JSON object with `--json`.
+run of one server can fall into alone. Prints calls/s (all calls over the wall time) and the p50
+round trip side by side, and one JSON object with `--json`. Each server also reports its model step
+per call (ours its `inference_ms`, the websocket server its `step_ms`), so the round trip splits into
+the step and the rest: transport, wake-ups and each server's code around the step.
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ def _frames(info, clients: int, frames: int = 8):
     ]
 
 
-def _ws_episode(url: str, cameras, obs, steps: int, seed: int, start: threading.Barrier, lat: list[float]) -> None:
+def _ws_episode(url: str, cameras, obs, steps: int, seed: int, start: threading.Barrier, calls: list) -> None:
     with connect(url, compression=None, max_size=2**24) as ws:
         ws.send(msgpack.packb({"instruction": INSTRUCTION, "seed": seed}))
         for k in range(WARMUP_STEPS + steps):
@@ -60,12 +62,13 @@ def _ws_episode(url: str, cameras, obs, steps: int, seed: int, start: threading.
             image = np.stack([images[c] for c in cameras]).tobytes()  # (n_cameras, H, W, 3)
             t0 = time.perf_counter()
             ws.send(msgpack.packb({"image": image, "proprio": proprio.tobytes()}))
-            np.frombuffer(msgpack.unpackb(ws.recv())["action"], np.float32)
+            answer = msgpack.unpackb(ws.recv())
+            np.frombuffer(answer["action"], np.float32)
             if k >= WARMUP_STEPS:
-                lat.append((time.perf_counter() - t0) * 1e3)
+                calls.append(((time.perf_counter() - t0) * 1e3, answer["step_ms"]))  # (round trip, step) ms
 
 
-def _grpc_episode(client: PolicyClient, stream: bool, obs, steps: int, seed: int, start, lat: list[float]) -> None:
+def _grpc_episode(client: PolicyClient, stream: bool, obs, steps: int, seed: int, start, calls: list) -> None:
     opened = client.stream_episode if stream else client.start_episode
     with opened(INSTRUCTION, seed=seed) as ep:
         for k in range(WARMUP_STEPS + steps):
@@ -73,18 +76,25 @@ def _grpc_episode(client: PolicyClient, stream: bool, obs, steps: int, seed: int
                 start.wait()
             images, proprio = obs[k % len(obs)]
             t0 = time.perf_counter()
-            ep.act(images, proprio)
+            result = ep.act(images, proprio)
             if k >= WARMUP_STEPS:
-                lat.append((time.perf_counter() - t0) * 1e3)
+                calls.append(((time.perf_counter() - t0) * 1e3, result.inference_ms))
 
 
 def _load(episode, clients: int, *args) -> dict:
-    """`clients` threads each run `episode(obs_i, *args, seed, barrier, latencies)` -> calls/s and p50."""
+    """`clients` threads each run `episode(obs_i, *args, seed, barrier, calls)`, where each call appends
+    (round trip ms, the server's model step ms) -> calls/s, p50 round trip, p50 step, and the p50 of
+    round trip minus step per call: what the transport and the server's code around the step cost."""
     *head, obs, steps = args
-    lats: list[list[float]] = [[] for _ in range(clients)]
-    wall = run_clients(clients, lambda i, start: episode(*head, obs[i], steps, i, start, lats[i]))
-    every = [x for per in lats for x in per]
-    return {"calls_per_s": round(len(every) / wall, 1), "latency_ms_p50": round(statistics.median(every), 2)}
+    calls: list[list[tuple[float, float]]] = [[] for _ in range(clients)]
+    wall = run_clients(clients, lambda i, start: episode(*head, obs[i], steps, i, start, calls[i]))
+    every = [c for per in calls for c in per]
+    return {
+        "calls_per_s": round(len(every) / wall, 1),
+        "latency_ms_p50": round(statistics.median(rtt for rtt, _ in every), 2),
+        "server_step_ms_p50": round(statistics.median(step for _, step in every), 2),
+        "around_step_ms_p50": round(statistics.median(rtt - step for rtt, step in every), 2),
+    }
 
 
 def compare(checkpoint: str, clients: list[int], steps: int, rounds: int, log=print) -> dict:
@@ -122,7 +132,9 @@ def compare(checkpoint: str, clients: list[int], steps: int, rounds: int, log=pr
 
 def _row(c: int, r: dict) -> str:
     def cell(name: str) -> str:
-        return f"{r[name]['calls_per_s']:7.1f} ({r[name]['latency_ms_p50']:6.1f} ms)"
+        x = r[name]
+        split = f"{x['latency_ms_p50']:5.1f} / {x['server_step_ms_p50']:5.1f} / {x['around_step_ms_p50']:4.2f}"
+        return f"{x['calls_per_s']:6.1f} ({split})"
 
     return (
         f"{c:>7} | {cell('websocket')} | {cell('slotvla_unary')} | {cell('slotvla_streamed')} | "
@@ -145,8 +157,9 @@ def main() -> None:
     if any(c < 1 for c in clients) or args.steps < 1 or args.rounds < 1:
         p.error("--clients, --steps and --rounds must be >= 1")
     err = sys.stderr
-    head = ("websocket calls/s (p50)", "slotvla unary (p50)", "slotvla streamed (p50)")
-    print(f"{'clients':>7} | " + " | ".join(f"{h:<22}" for h in head) + " | ours/ws", file=err)
+    # each cell: calls/s (p50 ms of the round trip / the server's step / the round trip minus the step)
+    head = ("websocket calls/s (rtt / step / rest)", "slotvla unary", "slotvla streamed")
+    print(f"{'clients':>7} | " + " | ".join(f"{h:<33}" for h in head) + " | ours/ws", file=err)
     result = compare(args.checkpoint, clients, args.steps, args.rounds, log=lambda m: print(m, file=err, flush=True))
     text = json.dumps(result, indent=2)
     if args.json == "-":

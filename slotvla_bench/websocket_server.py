@@ -6,8 +6,10 @@ message, one torch thread), with the same `SlotVLAPolicy` inside. A benchmark st
 
 One connection is one episode. The first message is {"instruction": str, "seed": int}; every later one
 is {"image": raw (n_cameras, H, W, 3) uint8 bytes, "proprio": raw float32 bytes}, answered
-with {"action": raw float32 bytes}. Steps run inline in the connection's handler, so the event loop
-serves one message at a time, as such servers do.
+with {"action": raw float32 bytes, "step_ms": the model step's milliseconds}, as `slotvla serve`'s
+answer carries its `inference_ms`, so that a comparison can tell the step from the transport. Steps
+run inline in the connection's handler, so the event loop serves one message at a time, as such
+servers do.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import argparse
 import asyncio
 import json
 import os
+import time
 
 import msgpack
 import numpy as np
@@ -36,9 +39,11 @@ async def serve(policy: SlotVLAPolicy, port: int, ready_file: str | None) -> Non
             obs = msgpack.unpackb(message)
             images = np.frombuffer(obs["image"], np.uint8).reshape(1, cams, size, size, 3)
             proprio = np.frombuffer(obs["proprio"], np.float32)[None]  # (1, proprio_dim)
+            t0 = time.perf_counter()
             result = policy.step([state], images, proprio)  # blocking: the loop waits, as in such servers
+            step_ms = (time.perf_counter() - t0) * 1e3
             state = result.states[0]
-            await ws.send(msgpack.packb({"action": result.actions[0].tobytes()}))
+            await ws.send(msgpack.packb({"action": result.actions[0].tobytes(), "step_ms": step_ms}))
 
     async with websockets.serve(episode, "127.0.0.1", port, compression=None, max_size=2**24) as server:
         bound = server.sockets[0].getsockname()[1]

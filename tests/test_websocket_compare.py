@@ -55,6 +55,9 @@ def test_the_comparison_reports_each_server_at_each_load(checkpoint):
     for row in r["clients"].values():
         for name in ("websocket", "slotvla_unary", "slotvla_streamed"):
             assert row[name]["calls_per_s"] > 0 and row[name]["latency_ms_p50"] > 0
+            # each call's round trip holds the server's step, so neither p50 can exceed the round trip's
+            assert 0 < row[name]["server_step_ms_p50"] <= row[name]["latency_ms_p50"]
+            assert 0 <= row[name]["around_step_ms_p50"] <= row[name]["latency_ms_p50"]
         assert row["unary_over_websocket"] == pytest.approx(
             row["slotvla_unary"]["calls_per_s"] / row["websocket"]["calls_per_s"], abs=0.01
         )
