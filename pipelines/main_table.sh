@@ -78,14 +78,17 @@ training_data() {
   if (( NOISY_PER_TASK > 0 )); then echo "$DATA/libero_plus,$DATA/libero_plus_noise"; else echo "$DATA/libero_plus"; fi
 }
 
-# A suite's data is finished once its annotation runs wrote their records and the data on disk is what
+# A checkpoint's data is finished once the annotation runs wrote their records and the data on disk is what
 # they recorded: `slotvla annotate` writes its --json at the end of a run it completed, so a step cut
 # short (a timeout mid-annotation) has none; and since the records are in git and the data is not, a
 # clone whose own annotation was cut short has the records but part of the frames
 # (pipelines/lib/annotation_record.py). Training then would read part of the demos under the same --data.
+#
+# Only the roots that checkpoint $2 (s1, orc, oc, dense) reads count (roots_read_by), so stage 1, on the
+# clean demos alone, may train while the noisy ones are still being made.
 data_finished() {
   local suite=$1 missing=() roots entry root record label
-  mapfile -t roots < <(annotated_roots)
+  mapfile -t roots < <(roots_read_by "$2")
   for entry in "${roots[@]}"; do
     read -r root record label <<< "$entry"
     python3 pipelines/lib/annotation_record.py "$RUNS/$suite/$record" "$DATA/$root" || missing+=("$RUNS/$suite/$record")
@@ -102,6 +105,16 @@ annotated_roots() {
   if (( NOISY_PER_TASK > 0 )); then echo "libero_plus_noise annotate_noise.json noisy"; fi
 }
 
+# The annotated_roots entries whose folder checkpoint $1 (s1, orc, oc, dense) reads, as plan_of says.
+roots_read_by() {
+  local stage data steps entry root
+  read -r stage data steps < <(plan_of "$1")
+  while read -r entry; do
+    read -r root _ <<< "$entry"
+    if [[ ,$data, == *",$DATA/$root,"* ]]; then echo "$entry"; fi
+  done < <(annotated_roots)
+}
+
 # "stage data steps" of checkpoint $1 (s1, orc, oc or dense): what `train` trains it with and judges it by
 plan_of() {
   if [[ $1 == s1 ]]; then echo "1 $S1_DATA $S1_STEPS"; else echo "2 $(training_data) $S2_STEPS"; fi
@@ -116,7 +129,8 @@ trained() {
 
 train() {
   for suite in $SUITES; do
-    data_finished "$suite" || exit 4
+    # each checkpoint waits only for the data it reads: stage 1 for the clean demos, the rest for all
+    data_finished "$suite" s1 || exit 4
     local n; n=$(slots_of "$suite")
     local common=(--data "$(training_data)" --suites "$suite" --batch-size "$BATCH" --window "$WINDOW")
     trained "$suite" s1 || slotvla train --stage 1 --data "$S1_DATA" --suites "$suite" \
@@ -124,6 +138,7 @@ train() {
       --slots "$n" --relation-queries "$n" --kept-slots 4 --steps "$S1_STEPS" --lr 3e-4 \
       --match-objectness "$S1_MATCH_OBJECTNESS" --match-relevance "$S1_MATCH_RELEVANCE" --relevance-rank "$S1_RANK" \
       --out "$RUNS/$suite/s1"
+    data_finished "$suite" orc || exit 4
     trained "$suite" orc || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
       --steps "$S2_STEPS" --lr 1e-3 --out "$RUNS/$suite/orc"
     trained "$suite" oc || slotvla train --stage 2 "${common[@]}" --init "$RUNS/$suite/s1" \
@@ -158,29 +173,31 @@ table() {
 }
 
 # What is done and what is left, per suite: the data on disk against its committed records, each
-# checkpoint as `train` would judge it (finished_on; nothing trains before the data is made), and each
-# evaluation folder's episodes (pipelines/lib/eval_record.py; `eval` stops at a checkpoint not trained).
+# checkpoint as `train` would judge it (finished_on; none trains before the data it reads is made), and
+# each evaluation folder's episodes (pipelines/lib/eval_record.py; `eval` stops at a checkpoint not trained).
 status() {
-  local suite msg rc roots entry root record label data_done n stage data steps
+  local suite msg rc roots entry root record label undone waits n stage data steps
   mapfile -t roots < <(annotated_roots)
   for suite in $SUITES; do
     echo "$suite:"
-    data_done=1
+    undone=" "  # the roots whose data is not made, between spaces
     for entry in "${roots[@]}"; do
       read -r root record label <<< "$entry"
       if msg=$(python3 pipelines/lib/annotation_record.py "$RUNS/$suite/$record" "$DATA/$root" 2>&1); then
         echo "  $label data: done"
       else
-        data_done=0
+        undone+="$root "
         echo "  $label data: to make by 'data' (${msg##*$'\n'})"
       fi
     done
     for n in s1 orc oc dense; do
       read -r stage data steps < <(plan_of "$n")
+      waits=0
+      while read -r root _; do if [[ $undone == *" $root "* ]]; then waits=1; fi; done < <(roots_read_by "$n")
       rc=0; msg=$($RECORD finished-on "$RUNS/$suite/$n" "$stage" "$data" "$steps" "$BATCH" "$WINDOW" 2>&1) || rc=$?
       case $rc in
         0) echo "  $n: trained" ;;
-        10) echo "  $n: to train by 'train'$( ((data_done)) || echo ' once the data is made')$(
+        10) echo "  $n: to train by 'train'$( ((waits)) && echo ' once the data is made')$(
               [[ -d $RUNS/$suite/$n/train_state_stage$stage ]] && echo ', resuming its saved state')" ;;
         *) echo "  $n: stops 'train': ${msg##*$'\n'}" ;;
       esac

@@ -225,22 +225,34 @@ def _main_table(step: str, runs: Path, data: Path, **env) -> subprocess.Complete
                           text=True, env=env, timeout=120)  # fmt: skip
 
 
-def test_the_main_table_trains_no_suite_whose_annotation_was_cut_short(tmp_path):
+def test_the_main_table_trains_no_checkpoint_whose_data_was_cut_short(tmp_path):
     runs, data = tmp_path / "runs", tmp_path / "data"
-    (runs / "libero_object").mkdir(parents=True)
-    _annotated(data / "libero_plus", {"demo_0": True, "demo_1": True})
-    _record(runs / "libero_object" / "annotate.json", 20)  # the clean demos' annotation finished
-    cut = _main_table("train", runs, data)  # and the noisy demos' run never wrote its record
+    suite = runs / "libero_object"
+    suite.mkdir(parents=True)
+    # the records are in git, the data is not: a clone whose own annotation stopped early has the
+    # record and part of the frames
+    _annotated(data / "libero_plus", {"demo_0": True, "demo_1": False})
+    _record(suite / "annotate.json", 20)
+    cut = _main_table("train", runs, data)
     assert cut.returncode == 4 and "stage 1" not in cut.stderr
-    assert "libero_object's data is not finished" in cut.stderr and "annotate_noise.json" in cut.stderr
+    assert "holds 10 annotated frames of the 20" in cut.stderr and "annotate.json" in cut.stderr
 
-    # the records are in git, the data is not: a clone whose own annotation stopped early has both
-    # records and part of the frames
+    # stage 1 reads the clean demos alone, so it trains once they are whole (here it has: its record),
+    # while the noisy demos' run has not written its record; the stage-2 checkpoints wait for it
+    with h5py.File(data / "libero_plus" / "libero_object" / "pick_up_the_box.hdf5", "a") as f:
+        f["data/demo_1"].attrs["complete"] = True
+    (suite / "s1").mkdir()
+    s1 = {"stage": 1, "data": f"{data}/libero_plus", "steps": 6000, "batch_size": 8, "window": 4, "finished": True}
+    (suite / "s1" / "training.json").write_text(json.dumps({"runs": [s1]}))
+    cut = _main_table("train", runs, data)
+    assert cut.returncode == 4 and "stage 2" not in cut.stderr and not (suite / "orc").exists()
+    assert "libero_object's data is not finished" in cut.stderr and "annotate_noise.json" in cut.stderr
+    assert "annotate.json " not in cut.stderr  # the clean demos' data is whole
+
     _annotated(data / "libero_plus_noise", {"demo_0": True, "demo_1": False})
-    _record(runs / "libero_object" / "annotate_noise.json", 20)
+    _record(suite / "annotate_noise.json", 20)
     cut = _main_table("train", runs, data)
     assert cut.returncode == 4 and "holds 10 annotated frames of the 20" in cut.stderr
-    assert "annotate.json " not in cut.stderr  # the clean demos' data is whole
 
 
 def test_the_main_tables_stage_1_reads_the_clean_demos_alone(tmp_path):
@@ -365,6 +377,18 @@ def test_the_main_tables_status_says_what_is_done_and_what_each_step_would_do_ne
     assert lines["noisy data"] == "done" and lines["dense"] == "to train by 'train', resuming its saved state"
     assert lines["eval-orc"] == "done: 40 of 40 episodes, 1 errors, success 0.026"  # its retry was used up
     assert lines["oc"].startswith("stops 'train': ") and "\n" not in lines["oc"]  # one line, the script goes on
+
+
+def test_the_main_tables_stage_1_waits_for_the_clean_demos_alone(tmp_path):
+    runs, data = tmp_path / "runs", tmp_path / "data"
+    (runs / "libero_object").mkdir(parents=True)
+    _annotated(data / "libero_plus", {"demo_0": True, "demo_1": True})
+    _record(runs / "libero_object" / "annotate.json", 20)  # the clean data is whole; the noisy is not made
+    lines = _status(runs, data)
+    assert lines["clean data"] == "done" and lines["noisy data"].startswith("to make by 'data'")
+    assert lines["s1"] == "to train by 'train'"  # it reads the clean demos alone
+    for name in ("orc", "oc", "dense"):
+        assert lines[name] == "to train by 'train' once the data is made"
 
 
 def _finished_evaluation(runs: Path, variant: str, trials: int) -> Path:
