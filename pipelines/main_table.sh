@@ -70,7 +70,8 @@ data() {
         --per-task "$NOISY_PER_TASK" --workers "$WORKERS" --json "$RUNS/$suite/annotate_noise.json"
     done
   fi
-  slotvla stats "$DATA/libero_plus" --json > "$RUNS/libero_plus_stats.json"
+  # shellcheck disable=SC2086  # SUITES is a list of words
+  python3 pipelines/lib/stats_record.py "$RUNS/libero_plus_stats.json" "$DATA/libero_plus" $SUITES
 }
 
 # what stage 2 (ORC, OC) and dense read: the clean demos, and the noisy ones beside them

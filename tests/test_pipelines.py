@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import h5py
+import numpy as np
 import pytest
 from test_eval_results import _ABLATED, _ablation_run
 
@@ -448,3 +449,30 @@ def test_an_evaluation_is_finished_only_when_every_episode_is_and_of_the_same_we
     assert not finished()  # other weights than the summary's: evaluated again, where `eval` says so
     (ckpt / "model.safetensors").unlink()
     assert not finished()
+
+
+def test_the_main_tables_statistics_keep_the_suites_whose_data_is_elsewhere(tmp_path):
+    from slotvla.data.stats import read_stats_file, suite_stats
+
+    record, root = tmp_path / "libero_plus_stats.json", tmp_path / "libero_plus"
+    task = "pick_up_the_ketchup_and_place_it_in_the_basket"  # a real task: its BDDL file gives the layout
+    (root / "libero_object").mkdir(parents=True)
+    with h5py.File(root / "libero_object" / f"{task}.hdf5", "w") as f:
+        f.attrs.update(suite="libero_object", task_name=task, objects=json.dumps(["ketchup_1", "basket_1", "robot"]),
+                       relevant=json.dumps([True, True, True]))  # fmt: skip
+        f.create_dataset("data/demo_0/box_valid", data=np.ones((1, 3), bool))  # one frame, 3 boxes
+        f["data/demo_0"].attrs["complete"] = True
+    earlier = {"libero_goal": {**suite_stats(root)["libero_object"], "frames": 7}}  # made on another machine
+    record.write_text(json.dumps(earlier))
+
+    def stats_record(*suites: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "pipelines/lib/stats_record.py", str(record), str(root), *suites],
+                              capture_output=True, text=True, cwd=ROOT, timeout=120)  # fmt: skip
+
+    assert stats_record("libero_object").returncode == 0
+    stats = read_stats_file(record)
+    assert list(stats) == ["libero_object", "libero_goal"]  # the paper's column order
+    assert stats["libero_goal"] == earlier["libero_goal"] and stats["libero_object"]["frames"] == 1
+    missing = stats_record("libero_spatial")  # nothing of it here: the record is left as it was
+    assert missing.returncode == 1 and "no complete LIBERO+ demo of libero_spatial" in missing.stderr
+    assert read_stats_file(record) == stats
