@@ -8,7 +8,9 @@
 # Run pipelines/main_table.sh (at least `SUITES=libero_goal ... data train eval`) first: the "with"
 # and "4 tokens" columns are its L-Goal ORC and OC, and every ablation reads its data, its stage 1
 # and its budget (steps, batch, window, lr are read from the main checkpoints' training.json, so they
-# cannot drift from it). Every step resumes where it stopped and finished steps are skipped, so the
+# cannot drift from it; s1-nocarry, on the main stage 1's budget and clean demos, trains before the main
+# ORC exists). Training stops (exit 4) while the data on this machine is not what the main table's
+# annotation records say. Every step resumes where it stopped and finished steps are skipped, so the
 # script may be killed at any point (`timeout 2h bash pipelines/ablations.sh`) and run again.
 #
 # Which ablations retrain stage 1:
@@ -37,7 +39,7 @@ WORKERS=${WORKERS:-2}
 ABLATIONS="nofilter kept8 nocarry"
 export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl} LP_NUM_THREADS=1 HF_HUB_OFFLINE=1
 
-source pipelines/lib/checkpoints.sh  # finished_on, trained_data, budget
+source pipelines/lib/checkpoints.sh  # finished_on, trained_data, budget, data_whole
 
 # "slots relation_queries" of the main stage 1's config.json (16 and 16 on L-Goal).
 shape() {
@@ -89,23 +91,36 @@ stage1_note() {
   esac
 }
 
+# Stop (exit 4) unless the annotated folders $1 (comma-separated `--data`) on this machine are the
+# ones the main table's records say: the data is not in git, and an annotation cut short on this clone
+# would have the ablations train on part of the demos.
+data_ready() {
+  local missing
+  missing=$(data_whole "$MAIN" "$1") && return 0
+  echo "ablations.sh: the L-Goal data is not finished (not as $missing recorded): run 'SUITES=$SUITE bash pipelines/main_table.sh data' to its end first" >&2
+  exit 4
+}
+
 train() {
   local s1 s2 main_shape s1_steps s1_batch s1_window s1_lr s1_rank s1_mobj s1_mrel s2_steps s2_batch s2_window s2_lr slots queries
   s1=$(budget "$MAIN/s1" 1)  # a failure here stops the script (set -e), where `read < <(...)` would not
-  s2=$(budget "$MAIN/orc" 2)
   main_shape=$(shape "$MAIN/s1")
   read -r s1_steps s1_batch s1_window s1_lr s1_rank s1_mobj s1_mrel <<< "$s1"
-  read -r s2_steps s2_batch s2_window s2_lr _ _ _ <<< "$s2"
   read -r slots queries <<< "$main_shape"
   local s1_roots roots
   s1_roots=$(trained_data "$MAIN/s1" 1)  # the main table's stage-1 data (its clean demos)
-  roots=$(trained_data "$MAIN/orc" 2)    # and its stage-2 data, noisy demos included
-  local data=(--data "$roots" --suites "$SUITE")
+  data_ready "$s1_roots"
   finished_on "$ABL/s1-nocarry" 1 "$s1_roots" "$s1_steps" "$s1_batch" "$s1_window" || slotvla train --stage 1 --data "$s1_roots" --suites "$SUITE" \
     --batch-size "$s1_batch" --window "$s1_window" \
     --variant orc --slots "$slots" --relation-queries "$queries" --kept-slots 4 --no-carryover \
     --steps "$s1_steps" --lr "$s1_lr" --relevance-rank "$s1_rank" --match-objectness "$s1_mobj" \
     --match-relevance "$s1_mrel" --out "$ABL/s1-nocarry"
+  # stage 2 takes the main ORC's budget and data, so it waits for that ORC; s1-nocarry above did not
+  s2=$(budget "$MAIN/orc" 2)
+  read -r s2_steps s2_batch s2_window s2_lr _ _ _ <<< "$s2"
+  roots=$(trained_data "$MAIN/orc" 2)    # the main table's stage-2 data, noisy demos included
+  data_ready "$roots"
+  local data=(--data "$roots" --suites "$SUITE")
   for ablation in $ABLATIONS; do
     local init=$MAIN/s1
     [ "$ablation" = nocarry ] && init=$ABL/s1-nocarry

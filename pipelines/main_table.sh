@@ -47,7 +47,7 @@ export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl} L
 slots_of() { case $1 in libero_goal) echo 16 ;; *) echo 24 ;; esac; }
 max_tries_of() { case $1 in libero_goal) echo 90 ;; *) echo 75 ;; esac; }  # libero_goal task 2: 70% expert
 
-source pipelines/lib/checkpoints.sh  # finished_on
+source pipelines/lib/checkpoints.sh  # finished_on, data_whole, ANNOTATED_FOLDERS
 
 data() {
   # The data stays in DATA; what it cost and its statistics go to RUNS, to be committed with the models.
@@ -79,31 +79,25 @@ training_data() {
   if (( NOISY_PER_TASK > 0 )); then echo "$DATA/libero_plus,$DATA/libero_plus_noise"; else echo "$DATA/libero_plus"; fi
 }
 
-# A checkpoint's data is finished once the annotation runs wrote their records and the data on disk is what
-# they recorded: `slotvla annotate` writes its --json at the end of a run it completed, so a step cut
-# short (a timeout mid-annotation) has none; and since the records are in git and the data is not, a
-# clone whose own annotation was cut short has the records but part of the frames
-# (pipelines/lib/annotation_record.py). Training then would read part of the demos under the same --data.
-#
-# Only the roots that checkpoint $2 (s1, orc, oc, dense) reads count (roots_read_by), so stage 1, on the
-# clean demos alone, may train while the noisy ones are still being made.
+# A checkpoint's data is finished once the annotation runs of the folders it reads (plan_of) wrote their
+# records and the data on disk is what they recorded (data_whole): `slotvla annotate` writes its --json
+# at the end of a run it completed, so a step cut short (a timeout mid-annotation) has none, and a clone
+# whose own annotation was cut short has the records but part of the frames. Training then would read
+# part of the demos under the same --data. Each checkpoint waits only for what it reads, so stage 1, on
+# the clean demos alone, may train while the noisy ones are still being made.
 data_finished() {
-  local suite=$1 missing=() roots entry root record label
-  mapfile -t roots < <(roots_read_by "$2")
-  for entry in "${roots[@]}"; do
-    read -r root record label <<< "$entry"
-    python3 pipelines/lib/annotation_record.py "$RUNS/$suite/$record" "$DATA/$root" || missing+=("$RUNS/$suite/$record")
-  done
-  (( ${#missing[@]} == 0 )) && return 0
-  echo "main_table.sh: $suite's data is not finished (not as ${missing[*]} recorded): run 'SUITES=$suite bash pipelines/main_table.sh data' to its end first" >&2
+  local suite=$1 stage data steps missing
+  read -r stage data steps < <(plan_of "$2")
+  missing=$(data_whole "$RUNS/$suite" "$data") && return 0
+  echo "main_table.sh: $suite's data is not finished (not as $missing recorded): run 'SUITES=$suite bash pipelines/main_table.sh data' to its end first" >&2
   return 1
 }
 
 # "root record label" of each annotated root a suite's data makes: its folder under DATA, the record
 # `slotvla annotate --json` writes for it under RUNS/<suite>, and a word for it
 annotated_roots() {
-  echo "libero_plus annotate.json clean"
-  if (( NOISY_PER_TASK > 0 )); then echo "libero_plus_noise annotate_noise.json noisy"; fi
+  echo "${ANNOTATED_FOLDERS[0]}"
+  if (( NOISY_PER_TASK > 0 )); then echo "${ANNOTATED_FOLDERS[1]}"; fi
 }
 
 # The annotated_roots entries whose folder checkpoint $1 (s1, orc, oc, dense) reads, as plan_of says.

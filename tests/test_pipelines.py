@@ -127,6 +127,22 @@ def test_the_ablation_pipeline_skips_finished_evaluations_and_runs_the_rest(tmp_
     assert rest.returncode != 0 and "ablations/oc-nocarry: no model.safetensors there" in rest.stderr
 
 
+def test_the_ablation_pipeline_trains_nothing_on_l_goal_data_cut_short(tmp_path):
+    runs, data = tmp_path / "runs", tmp_path / "data"
+    main = runs / "libero_goal"
+    (main / "s1").mkdir(parents=True)
+    s1 = {"stage": 1, "finished": True, "data": f"{data}/libero_plus", "steps": 6000, "batch_size": 8, "window": 4,
+          "lr": 3e-4}  # fmt: skip
+    (main / "s1" / "training.json").write_text(json.dumps({"runs": [s1]}))
+    (main / "s1" / "config.json").write_text(json.dumps({"num_slots": 16, "num_relation_queries": 16}))
+    _annotated(data / "libero_plus", {"demo_0": True, "demo_1": False})  # this clone's annotation stopped early
+    _record(main / "annotate.json", 20)
+    cut = _pipeline("train", runs)
+    assert cut.returncode == 4 and not (main / "ablations" / "s1-nocarry").exists()
+    assert "the L-Goal data is not finished" in cut.stderr and "holds 10 annotated frames of the 20" in cut.stderr
+    assert f"{main}/annotate.json" in cut.stderr
+
+
 def test_the_ablation_pipeline_needs_the_main_tables_l_goal_models_first(tmp_path):
     done = _pipeline("train", tmp_path)
     assert done.returncode != 0
