@@ -100,15 +100,6 @@ annotated_roots() {
   if (( NOISY_PER_TASK > 0 )); then echo "${ANNOTATED_FOLDERS[1]}"; fi
 }
 
-# The annotated_roots entries whose folder checkpoint $1 (s1, orc, oc, dense) reads, as plan_of says.
-roots_read_by() {
-  local stage data steps entry root
-  read -r stage data steps < <(plan_of "$1")
-  while read -r entry; do
-    read -r root _ <<< "$entry"
-    if [[ ,$data, == *",$DATA/$root,"* ]]; then echo "$entry"; fi
-  done < <(annotated_roots)
-}
 
 # "stage data steps" of checkpoint $1 (s1, orc, oc or dense): what `train` trains it with and judges it by
 plan_of() {
@@ -171,24 +162,21 @@ table() {
 # checkpoint as `train` would judge it (finished_on; none trains before the data it reads is made), and
 # each evaluation folder's episodes (pipelines/lib/eval_record.py; `eval` stops at a checkpoint not trained).
 status() {
-  local suite msg rc roots entry root record label undone waits n stage data steps
+  local suite msg rc roots entry root record label waits n stage data steps
   mapfile -t roots < <(annotated_roots)
   for suite in $SUITES; do
     echo "$suite:"
-    undone=" "  # the roots whose data is not made, between spaces
     for entry in "${roots[@]}"; do
       read -r root record label <<< "$entry"
       if msg=$(python3 pipelines/lib/annotation_record.py "$RUNS/$suite/$record" "$DATA/$root" 2>&1); then
         echo "  $label data: done"
       else
-        undone+="$root "
         echo "  $label data: to make by 'data' (${msg##*$'\n'})"
       fi
     done
     for n in s1 orc oc dense; do
       read -r stage data steps < <(plan_of "$n")
-      waits=0
-      while read -r root _; do if [[ $undone == *" $root "* ]]; then waits=1; fi; done < <(roots_read_by "$n")
+      waits=0; data_whole "$RUNS/$suite" "$data" > /dev/null 2>&1 || waits=1  # as data_finished judges it
       rc=0; msg=$($RECORD finished-on "$RUNS/$suite/$n" "$stage" "$data" "$steps" "$BATCH" "$WINDOW" 2>&1) || rc=$?
       case $rc in
         0) echo "  $n: trained" ;;
