@@ -26,6 +26,7 @@ import torch
 
 from slotvla.checkpoint import load_checkpoint
 from slotvla.data.dataset import LiberoPlusWindows, collate
+from slotvla.train.card import read_history
 from slotvla.train.matcher import HungarianMatcher, MatcherConfig, Matching
 from slotvla.train.stage1 import Stage1Objective
 
@@ -39,9 +40,7 @@ class _Recording(HungarianMatcher):
 
 
 def _stage1_run(checkpoint: Path) -> dict:
-    runs = json.loads((checkpoint / "training.json").read_text())
-    runs = runs if isinstance(runs, list) else runs.get("runs", [])
-    done = [r for r in runs if r.get("stage") == 1 and r.get("finished")]
+    done = [r for r in read_history(checkpoint) if r.get("stage") == 1 and r.get("finished")]
     if not done:
         raise ValueError(f"{checkpoint / 'training.json'} holds no finished stage-1 run; expected a stage-1 checkpoint")
     return done[-1]
